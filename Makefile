@@ -1,0 +1,46 @@
+# musculo_ros: `make demo` runs the main job, `make test` all tests, on a fresh machine.
+# Both create .venv from requirements.txt if needed and colcon-build the package
+# into build/ and install/, then run against that install tree.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.requirements-installed
+BUILD_STAMP := install/.musculo_ros-built
+SOURCES := $(shell find musculo_ros config launch resource -type f -not -name '*.pyc') \
+           setup.py setup.cfg package.xml
+# Run inside the install tree, as `source install/setup.bash` does for a ROS user.
+IN_INSTALL := source $(BIN)/activate && source install/setup.bash &&
+
+.PHONY: venv build test demo report bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $@
+
+build: $(BUILD_STAMP)
+
+$(BUILD_STAMP): $(STAMP) $(SOURCES)
+	source $(BIN)/activate && colcon --log-base log build --base-paths . \
+	    --build-base build --install-base install --event-handlers console_cohesion-
+	@source $(BIN)/activate && colcon list --base-paths . | grep -q '(ros.ament_python)' \
+	    || { echo 'colcon did not see an ament_python package: is catkin-pkg installed?' >&2; exit 1; }
+	touch $@
+
+test: build
+	$(IN_INSTALL) python -m pytest -q test
+
+demo: build
+	$(IN_INSTALL) bash scripts/demo.sh
+
+report: build
+	$(IN_INSTALL) for case in config/paper_*.yaml; do stability_report --params-file $$case; echo; done
+
+bench: build
+	$(IN_INSTALL) python bench/bench_model.py
+
+clean:
+	rm -rf build install log

@@ -1,0 +1,31 @@
+"""Build script of the musculo_ros ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'musculo_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='musculo_ros developers',
+    maintainer_email='dev@musculo-ros.org',
+    description='Model, stability analysis, simulator and nodes for a one-link, '
+                'two-muscle musculoskeletal rig with routing points.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'stability_report = musculo_ros.stability_report:main',
+        ],
+    },
+)
