@@ -31,7 +31,7 @@ $(BUILD_STAMP): $(STAMP) $(SOURCES)
 	touch $@
 
 test: build
-	$(IN_INSTALL) python -m pytest -q test
+	$(IN_INSTALL) pytest -q test
 
 demo: build
 	$(IN_INSTALL) bash scripts/demo.sh

@@ -25,6 +25,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'commander = musculo_ros.commander:main',
+            'sim_rig = musculo_ros.sim_rig:main',
+            'stability_monitor = musculo_ros.stability_monitor:main',
             'stability_report = musculo_ros.stability_report:main',
         ],
     },

@@ -1,4 +1,5 @@
-"""Parameters: their one definition, the rig defaults, parameter files, RigConfig.
+"""
+Parameters: their one definition, the rig defaults, parameter files, RigConfig.
 
 Every node and tool reads its parameters through this module: the specs
 below are the single source of names, defaults, units, ranges and
@@ -14,11 +15,10 @@ defaults below are those values, and a test keeps the two equal.
 from dataclasses import dataclass
 import math
 
-import yaml
-
 from musculo_ros.errors import InvalidParameter
 from musculo_ros.model import RigGeometry
 from musculo_ros.stability import resolve_theta0
+import yaml
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ COMMANDER_PARAMETERS = (
     ParamSpec('publish_rate', 50.0, 'Hz', 'rate at which the setpoints are republished',
               0.1, 1000.0),
     ParamSpec('ramp_time', 0.0, 's',
-              'time to ramp the tensions up from zero (0 = the paper\'s step input)',
+              "time to ramp the tensions up from zero (0 = the paper's step input)",
               0.0, 60.0),
 )
 
@@ -151,7 +151,7 @@ class RigConfig:
     omega0: float
 
     def with_theta_d(self, theta_d):
-        """The same case with another target, checked against the joint range."""
+        """Return the same case with another target, checked against the joint range."""
         values = self.as_parameters()
         values['theta_d'] = float(theta_d)
         return config_from_parameters(values)
@@ -190,7 +190,8 @@ def check_value(spec, value):
 
 
 def config_from_parameters(values):
-    """Build a :class:`RigConfig` from flat parameter values; the one parser of them.
+    """
+    Build a :class:`RigConfig` from flat parameter values; the one parser of them.
 
     ``values`` maps the names of RIG_PARAMETERS to values; missing names
     take their defaults. Raises :class:`InvalidParameter` naming the first
@@ -231,7 +232,8 @@ def config_from_parameters(values):
 
 
 def load_parameter_file(path):
-    """Read a ROS 2 parameter file into flat ``{'group.name': value}``.
+    """
+    Read a ROS 2 parameter file into flat ``{'group.name': value}``.
 
     Every node section (``/**``, ``commander``, ...) is merged, the
     wildcard first. Raises :class:`InvalidParameter` for an unreadable
@@ -268,7 +270,8 @@ def _flatten(tree, prefix, out):
 
 
 def config_from_file(path, theta_d=None):
-    """Read a case from a parameter file, strictly: all rig groups must be given.
+    """
+    Read a case from a parameter file, strictly: all rig groups must be given.
 
     Unknown names in the rig groups (a typo such as ``geometry.L_0``) and
     missing geometry, dynamics, control or theta_d are errors, so that a

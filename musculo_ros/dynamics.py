@@ -1,4 +1,5 @@
-"""The penalised equation of motion eq:peq and an integrator for it.
+"""
+The penalised equation of motion eq:peq and an integrator for it.
 
 ``I theta'' + mu theta' + <J(theta), F> + (theta - theta_max)^+ / eps
 - (theta_min - theta)^+ / eps = 0`` with piecewise-constant tensions F.
@@ -14,25 +15,24 @@ straddles one.
 
 import math
 
+from musculo_ros.model import potential_slope
 import numpy as np
 from scipy.integrate import DOP853
 from scipy.optimize import brentq
-
-from musculo_ros.model import potential_slope
 
 # Dense-output samples per step used to spot a joint-limit crossing inside it.
 _CROSSING_SAMPLES = 4
 
 
 def penalty_torque(dynamics, theta):
-    """The joint-limit terms of eq:peq, ``(theta - theta_max)^+/eps - (theta_min - theta)^+/eps``."""
+    """Return the joint-limit terms of eq:peq, ``((th - th_max)^+ - (th_min - th)^+) / eps``."""
     over = np.maximum(np.asarray(theta, dtype=float) - dynamics.theta_max, 0.0)
     under = np.maximum(dynamics.theta_min - np.asarray(theta, dtype=float), 0.0)
     return (over - under) / dynamics.penalty_epsilon
 
 
 def acceleration(geometry, dynamics, tensions, theta, omega):
-    """theta'' solved from eq:peq for constant tensions F (rad/s^2)."""
+    """Return theta'' in rad/s^2, solved from eq:peq for constant tensions F."""
     generalised_force = (dynamics.viscosity * omega
                          + potential_slope(geometry, theta, tensions)
                          + penalty_torque(dynamics, theta))
@@ -40,7 +40,8 @@ def acceleration(geometry, dynamics, tensions, theta, omega):
 
 
 class PenalisedRig:
-    """State of the rig under eq:peq, advanced in time on demand.
+    """
+    State of the rig under eq:peq, advanced in time on demand.
 
     ``advance(t)`` integrates up to ``t`` (times must not decrease) and
     returns ``(theta, omega)`` at exactly ``t``; ``set_tensions(F, t)``
@@ -126,8 +127,9 @@ class PenalisedRig:
                 if gap[k] * gap[k + 1] < 0.0:
                     root = brentq(lambda t: dense(t)[0] - limit, samples[k], samples[k + 1],
                                   xtol=1e-15, rtol=4 * np.finfo(float).eps)
-                    if root > self._segment_start + 1e-12 and (earliest is None or root < earliest):
+                    if root <= self._segment_start + 1e-12:
+                        continue  # the crossing this segment was restarted at
+                    if earliest is None or root < earliest:
                         earliest = root
-                    if root > self._segment_start + 1e-12:
-                        break
+                    break
         return earliest

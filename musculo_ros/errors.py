@@ -2,7 +2,8 @@
 
 
 class InvalidParameter(ValueError):
-    """A parameter value that the model, the theory or a node cannot accept.
+    """
+    A parameter value that the model, the theory or a node cannot accept.
 
     ``str(error)`` is one line, ``"<parameter>: <reason>"``, so a command line
     tool or a node can print it as it is.

@@ -1,4 +1,5 @@
-"""The rig model: muscle paths through the routing points, moment arms, forces.
+"""
+The rig model: muscle paths through the routing points, moment arms, forces.
 
 The one-link, two-muscle system of the paper's introduction and section 3.
 Every function is vectorised over arrays of joint angles ``theta`` (rad);
@@ -11,9 +12,8 @@ Segment order everywhere is ``(1,1), (1,2), (2,1), (2,2)``: segment
 from dataclasses import dataclass, fields
 import math
 
-import numpy as np
-
 from musculo_ros.errors import InvalidParameter
+import numpy as np
 
 SEGMENTS = ((1, 1), (1, 2), (2, 1), (2, 2))
 
@@ -24,7 +24,8 @@ _ASSUM1_RELATIVE_GAP = 1e-9
 
 @dataclass(frozen=True)
 class RigGeometry:
-    """The eleven lengths of the rig, in metres, validated on creation.
+    """
+    The eleven lengths of the rig, in metres, validated on creation.
 
     ``l1`` and ``l2`` are the virtual links (the paper's ell_1, ell_2).
     ``b1`` and ``b2`` are offsets along the base and may be of either sign:
@@ -112,7 +113,8 @@ class RigGeometry:
         return np.sqrt(big_b + 2.0 * big_a * sin_p)
 
     def segment_length_derivatives(self, theta):
-        """Return ``(q_ij, dq_ij/dtheta, d2q_ij/dtheta2)`` in closed form, each (..., 4).
+        """
+        Return ``(q_ij, dq_ij/dtheta, d2q_ij/dtheta2)`` in closed form, each (..., 4).
 
         f' = A cos(theta/2 + alpha) / (2 f) (proof of prop:ifp) and
         f'' = -A (A sin^2 + B sin + A) / (4 f^3) (section 4), with
@@ -142,7 +144,8 @@ def _per_muscle(per_segment):
 
 
 def internal_force(geometry, theta_d, muscle1_tension):
-    """Balanced internal force v(theta_d) = k (dq2/dtheta(theta_d), -dq1/dtheta(theta_d)).
+    """
+    Balanced internal force v(theta_d) = k (dq2/dtheta(theta_d), -dq1/dtheta(theta_d)).
 
     The paper's feed-forward input (introduction, the force F = v(theta_d)
     of meq). The free scale k is fixed by the tension of muscle 1 at the
@@ -182,7 +185,8 @@ def stiffness(geometry, theta, tensions):
 
 
 def commanded_tensions(geometry, theta_d, muscle1_tension, max_tension):
-    """v(theta_d) as a setpoint the rig may be given, or InvalidParameter('theta_d').
+    """
+    v(theta_d) as a setpoint the rig may be given, or InvalidParameter('theta_d').
 
     Tensions must be positive (the muscles are wires: prop:ifp's
     requirement, which ifpcond guarantees on Theta_0) and at most

@@ -1,4 +1,5 @@
-"""Stability of the target angle theta_d: the paper's theorem and the exact criterion.
+"""
+Stability of the target angle theta_d: the paper's theorem and the exact criterion.
 
 Two layers:
 
@@ -23,11 +24,10 @@ No ROS here: everything is plain numpy/scipy on a :class:`RigGeometry`.
 from dataclasses import dataclass, field
 import math
 
-import numpy as np
-from scipy.optimize import brentq
-
 from musculo_ros.errors import InvalidParameter
 from musculo_ros.model import internal_force, potential, potential_slope, SEGMENTS, stiffness
+import numpy as np
+from scipy.optimize import brentq
 
 # Default theta0 sits this fraction inside the bound of theta01.
 _THETA0_DEFAULT_FRACTION = 0.999
@@ -46,7 +46,8 @@ def theta0_bound(geometry):
 
 
 def resolve_theta0(geometry, theta0=None):
-    """Return the theta0 to use: ``theta0`` checked against theta01, or the default.
+    """
+    Return the theta0 to use: ``theta0`` checked against theta01, or the default.
 
     The default lies just inside the bound (0.999 of it); it is a free
     constant of the paper that only has to satisfy theta01.
@@ -69,7 +70,8 @@ def positive_tension_interval(geometry, theta0):
 
 
 def lemma_interval(geometry, segment, theta0):
-    """Theta_ij of lem:1 (eq:lem41, i = 1) or lem:2 (eq:lem42, i = 2), or None.
+    """
+    Theta_ij of lem:1 (eq:lem41, i = 1) or lem:2 (eq:lem42, i = 2), or None.
 
     ``segment`` indexes SEGMENTS. Returns the open interval (lo, hi) on
     which the lemma guarantees f''(theta; i, j) > 0, or None where the
@@ -109,7 +111,7 @@ def intersect(intervals):
 
 
 def theorem_interval(geometry, theta0):
-    """The set thm:sc guarantees: ``Theta_0 & Theta_11 & Theta_12 & Theta_21 & Theta_22``."""
+    """Return the set thm:sc guarantees, ``Theta_0 & Theta_11 & ... & Theta_22``."""
     pieces = [positive_tension_interval(geometry, theta0)]
     pieces += [lemma_interval(geometry, k, theta0) for k in range(len(SEGMENTS))]
     return intersect(pieces)
@@ -151,7 +153,8 @@ class TheoremCheck:
 
 
 def check_theorem(geometry, theta_d, theta0=None):
-    """Check thm:sc at ``theta_d``, soundly.
+    """
+    Check thm:sc at ``theta_d``, soundly.
 
     ``holds`` is true only if theta_d lies in the intersection of the
     five intervals and, checked directly at theta_d, every
@@ -205,7 +208,8 @@ class Linearisation:
 
 
 def linearise(inertia, viscosity, stiffness_value):
-    """Eigenvalues, damping ratio, natural frequency and time constant of the linearisation.
+    """
+    Eigenvalues, damping ratio, natural frequency and time constant of the linearisation.
 
     ``time_constant`` is 1 / (slowest decay rate), NaN unless both
     eigenvalues lie in the open left half plane; ``damping_ratio`` and
@@ -224,7 +228,8 @@ def linearise(inertia, viscosity, stiffness_value):
 
 
 def verdict(stiffness_value, tensions, geometry):
-    """'asymptotically_stable' if P'' > 0, 'unstable' if P'' < 0, else 'degenerate'.
+    """
+    'asymptotically_stable' if P'' > 0, 'unstable' if P'' < 0, else 'degenerate'.
 
     "Zero" is relative to the scale |F| L0 of the stiffness.
     """
@@ -251,7 +256,8 @@ class Equilibrium:
 
 
 def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
-    """Every equilibrium of the tensions F in the joint range, with its stability.
+    """
+    Every equilibrium of the tensions F in the joint range, with its stability.
 
     Interior ones are the roots of ``<J(theta), F> = 0`` in
     [theta_min, theta_max], stable where P'' > 0. Where F pushes the
@@ -297,7 +303,8 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
 
 
 def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
-    """Basin of theta_d estimated from the energy V = I omega^2 / 2 + P(theta).
+    """
+    Basin of theta_d estimated from the energy V = I omega^2 / 2 + P(theta).
 
     Returns ``(interval, energy_margin)``: the interval around theta_d
     bounded on each side by the nearest maximum of P (an unstable
@@ -326,7 +333,8 @@ def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
 
 
 def exact_stable_set(geometry, muscle1_tension, theta_min, theta_max):
-    """The theta_d in the joint range where v(theta_d) is positive and P''(theta_d) > 0.
+    """
+    Return the theta_d in the joint range where v(theta_d) > 0 and P''(theta_d) > 0.
 
     Returned as a list of closed intervals [lo, hi]; the ends are found by
     bisection on the predicate to 1e-12 rad.
@@ -412,7 +420,8 @@ class StabilityAnalysis:
 
 
 def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
-    """Analyse ``theta_d`` of a :class:`musculo_ros.config.RigConfig`.
+    """
+    Analyse ``theta_d`` of a :class:`musculo_ros.config.RigConfig`.
 
     ``tensions`` defaults to the commanded v(theta_d); pass the tensions
     actually applied to analyse those instead (the monitor does).

@@ -1,4 +1,5 @@
-"""``stability_report``: the stability analysis of one case, as text or JSON.
+"""
+``stability_report``: the stability analysis of one case, as text or JSON.
 
     ros2 run musculo_ros stability_report --params-file FILE [--theta-d RAD] [--json]
 
@@ -12,12 +13,11 @@ import json
 import math
 import sys
 
-import numpy as np
-
 from musculo_ros.config import config_from_file
 from musculo_ros.errors import InvalidParameter
 from musculo_ros.model import SEGMENTS
 from musculo_ros.stability import analyse
+import numpy as np
 
 _LEMMA_OF_MUSCLE = {1: 'lem:1', 2: 'lem:2'}
 
@@ -25,8 +25,8 @@ _LEMMA_OF_MUSCLE = {1: 'lem:1', 2: 'lem:2'}
 def build_parser():
     parser = argparse.ArgumentParser(
         prog='stability_report',
-        description='Stability of theta_d for the musculo_ros rig: the paper\'s sufficient '
-                    'condition (thm:sc), the exact criterion P\'\'(theta_d) > 0, equilibria '
+        description="Stability of theta_d for the musculo_ros rig: the paper's sufficient "
+                    "condition (thm:sc), the exact criterion P''(theta_d) > 0, equilibria "
                     'and basin.')
     parser.add_argument('--params-file', required=True,
                         help='ROS 2 parameter file (as given to the nodes)')
@@ -57,14 +57,15 @@ def main(argv=None):
 
 
 def format_report(config, analysis, source):
-    """The human-readable report."""
+    """Return the human-readable report."""
     dyn = config.dynamics
     theorem = analysis.theorem
     f1, f2 = analysis.tensions
     alphas = np.degrees(config.geometry.alphas())
     lines = [
         f'musculo_ros stability report: {source}',
-        f'  target        theta_d = {analysis.theta_d:.6f} rad ({math.degrees(analysis.theta_d):.3f} deg)',
+        f'  target        theta_d = {analysis.theta_d:.6f} rad '
+        f'({math.degrees(analysis.theta_d):.3f} deg)',
         f'  joint range   [{dyn.theta_min:.6f}, {dyn.theta_max:.6f}] rad',
         f'  tensions      F1 = {f1:.4f} N, F2 = {f2:.4f} N  '
         f'({"both positive" if analysis.tensions_positive else "NOT all positive"}'
@@ -72,7 +73,7 @@ def format_report(config, analysis, source):
         '  assumptions   eq:assum1, eq:assum2 hold; alpha_11, alpha_12, alpha_21, alpha_22 = '
         + ', '.join(f'{a:.3f}' for a in alphas) + ' deg',
         '',
-        f'The paper\'s sufficient condition (thm:sc), theta0 = {theorem.theta0:.6f} rad '
+        f"The paper's sufficient condition (thm:sc), theta0 = {theorem.theta0:.6f} rad "
         f'(theta01 bound {theorem.theta0_bound:.6f})',
         f'  ifpcond  Theta_0  = {_interval(theorem.positive_tension_interval)}  '
         f'{_pass(theorem.positive_tension)}',
@@ -80,24 +81,24 @@ def format_report(config, analysis, source):
     for (i, j), interval, ok, curvature in zip(SEGMENTS, theorem.lemma_intervals,
                                                theorem.lemma_holds,
                                                theorem.curvature_at_target):
-        lines.append(f'  {_LEMMA_OF_MUSCLE[i]}    Theta_{i}{j} = {_interval(interval)}  {_pass(ok)}'
-                     f'   (f\'\'(theta_d; {i},{j}) = {curvature:+.4e} m/rad^2)')
+        lines.append(f'  {_LEMMA_OF_MUSCLE[i]}    Theta_{i}{j} = {_interval(interval)}  '
+                     f"{_pass(ok)}   (f''(theta_d; {i},{j}) = {curvature:+.4e} m/rad^2)")
     lines.append(f'  thm:sc   Theta_0 & Theta_11 & Theta_12 & Theta_21 & Theta_22 = '
                  f'{_interval(theorem.interval)}')
     lines.append('           -> theta_d is ' + (
         'GUARANTEED asymptotically stable by the theorem' if theorem.holds
         else 'not guaranteed by the theorem'))
     if theorem.lemma_counterexamples:
-        lines.append('  WARNING: the lemma promised f\'\' > 0 but it is not, for segments '
+        lines.append("  WARNING: the lemma promised f'' > 0 but it is not, for segments "
                      + ', '.join(theorem.lemma_counterexamples))
     lin = analysis.linearisation
     eigen = ', '.join(_complex(z) for z in lin.eigenvalues)
     lines += [
         '',
-        'Exact local criterion (constant F: stable iff P\'\'(theta_d) > 0)',
-        f'  P\'\'(theta_d) = {analysis.stiffness:+.6g} N m/rad  -> '
+        "Exact local criterion (constant F: stable iff P''(theta_d) > 0)",
+        f"  P''(theta_d) = {analysis.stiffness:+.6g} N m/rad  -> "
         f'{analysis.exact_verdict.replace("_", " ")}',
-        f'  linearisation I x\'\' + mu x\' + P\'\' x = 0: eigenvalues {eigen} 1/s',
+        f"  linearisation I x'' + mu x' + P'' x = 0: eigenvalues {eigen} 1/s",
         f'  damping ratio {_number(lin.damping_ratio)}, natural frequency '
         f'{_number(lin.natural_frequency)} rad/s, time constant {_number(lin.time_constant)} s',
         '  theta_d where the exact criterion holds with positive tensions: '

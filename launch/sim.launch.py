@@ -1,0 +1,41 @@
+"""
+Launch the simulated rig in closed loop: sim_rig, commander, stability_monitor.
+
+    ros2 launch musculo_ros sim.launch.py params_file:=<file> theta_d:=0.2618 use_sim_time:=true
+
+``params_file`` defaults to the experiment's stable arrangement. With
+``use_sim_time`` sim_rig publishes ``/clock`` and the other nodes follow it.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def generate_launch_description():
+    default_params = os.path.join(get_package_share_directory('musculo_ros'), 'config',
+                                  'paper_rig_stable.yaml')
+    params_file = LaunchConfiguration('params_file')
+    theta_d = LaunchConfiguration('theta_d')
+    use_sim_time = LaunchConfiguration('use_sim_time')
+    sim_time = ParameterValue(use_sim_time, value_type=bool)
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value=default_params,
+                              description='ROS 2 parameter file of the case'),
+        DeclareLaunchArgument('theta_d', default_value='0.2617993877991494',
+                              description='target joint angle theta_d [rad]'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='run on /clock published by sim_rig'),
+        Node(package='musculo_ros', executable='sim_rig', name='sim_rig', output='screen',
+             parameters=[params_file, {'publish_clock': sim_time}]),
+        Node(package='musculo_ros', executable='commander', name='commander', output='screen',
+             parameters=[params_file, {'use_sim_time': sim_time,
+                                       'theta_d': ParameterValue(theta_d, value_type=float)}]),
+        Node(package='musculo_ros', executable='stability_monitor', name='stability_monitor',
+             output='screen', parameters=[params_file, {'use_sim_time': sim_time}]),
+    ])

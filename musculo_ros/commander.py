@@ -1,0 +1,99 @@
+"""
+``commander``: the feed-forward controller, v(theta_d) as tension setpoints.
+
+    ros2 run musculo_ros commander --ros-args -p theta_d:=0.2618
+
+Publishes ``/tension_setpoints`` (``std_msgs/Float64MultiArray``, layout
+dimension ``muscles``, data ``[F1, F2]`` in N: the ros2_control
+forward-command convention) at ``publish_rate``, and ``/theta_d``
+(``std_msgs/Float64``, transient local, so that late joiners get it).
+``ros2 param set /commander theta_d 0.3`` re-plans live; a target whose
+tensions would not be positive or would exceed ``control.max_tension`` is
+refused, and the previous setpoint stays.
+"""
+
+import sys
+
+from musculo_ros.config import COMMANDER_PARAMETERS, config_from_parameters, RIG_PARAMETERS
+from musculo_ros.errors import InvalidParameter
+from musculo_ros.model import commanded_tensions
+from musculo_ros.node_support import declare_rig, run, updated_values
+from musculo_ros.topics import LATCHED, setpoint_message
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from std_msgs.msg import Float64, Float64MultiArray
+
+class Ramp:
+    """Linear blend from one setpoint to the next over ``duration`` seconds (0: a step)."""
+
+    def __init__(self, start, target, t_start, duration):
+        self.start, self.target = np.asarray(start, float), np.asarray(target, float)
+        self.t_start, self.duration = t_start, duration
+
+    def at(self, t):
+        if self.duration <= 0.0:
+            return self.target
+        share = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
+        return (1.0 - share) * self.start + share * self.target
+
+
+class Commander(Node):
+    """Computes v(theta_d) and keeps the rig supplied with it."""
+
+    executable = 'commander'
+
+    def __init__(self):
+        super().__init__('commander')
+        self._specs = RIG_PARAMETERS + COMMANDER_PARAMETERS
+        config, values = declare_rig(self, COMMANDER_PARAMETERS)
+        self._ramp_time = values['ramp_time']
+        tensions = self._plan(config)
+        self._setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
+        self._theta_d = self.create_publisher(Float64, 'theta_d', LATCHED)
+        # The ramp starts from zero: a rig that was limp takes the load gradually.
+        self._ramp = Ramp(np.zeros(2), tensions, self._now(), self._ramp_time)
+        self._publish_target(config.theta_d, tensions)
+        self._timer = self.create_timer(1.0 / values['publish_rate'], self._publish_setpoint)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    @staticmethod
+    def _plan(config):
+        return commanded_tensions(config.geometry, config.theta_d,
+                                  config.control.muscle1_tension, config.control.max_tension)
+
+    def _publish_target(self, theta_d, tensions):
+        self._theta_d.publish(Float64(data=float(theta_d)))
+        self.get_logger().info(
+            f'theta_d = {theta_d:.6f} rad -> v(theta_d) = ({tensions[0]:.4f}, '
+            f'{tensions[1]:.4f}) N')
+
+    def _publish_setpoint(self):
+        self._setpoints.publish(setpoint_message(self._ramp.at(self._now())))
+
+    def _on_set_parameters(self, parameters):
+        values = updated_values(self, self._specs, parameters)
+        try:
+            config = config_from_parameters(values)
+            tensions = self._plan(config)
+        except InvalidParameter as error:
+            self.get_logger().warning(f'refused: {error}')
+            return SetParametersResult(successful=False, reason=str(error))
+        now = self._now()
+        self._ramp_time = values['ramp_time']
+        self._ramp = Ramp(self._ramp.at(now), tensions, now, self._ramp_time)
+        if any(p.name == 'publish_rate' for p in parameters):
+            self._timer.timer_period_ns = int(1e9 / values['publish_rate'])
+        self._publish_target(config.theta_d, tensions)
+        return SetParametersResult(successful=True)
+
+
+def main(args=None):
+    return run(Commander, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

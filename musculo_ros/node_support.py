@@ -1,0 +1,106 @@
+"""
+The thin ROS shell shared by every node: parameters and the main loop.
+
+:func:`declare_parameters` declares the specs of :mod:`musculo_ros.config`
+with ``ParameterDescriptor``s (description, unit, range) and
+:func:`rig_config` turns the node's parameters into core objects through
+the one parser, :func:`musculo_ros.config.config_from_parameters`.
+:func:`run` is the ``main`` of every node, after ros2/demos: init, spin,
+and on Ctrl-C, SIGTERM or an external shutdown destroy the node and shut
+down cleanly; a bad parameter ends the process with one line and exit
+status 2.
+"""
+
+import sys
+
+from musculo_ros.config import config_from_parameters, RIG_PARAMETERS
+from musculo_ros.errors import InvalidParameter
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+import rclpy
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException
+
+_ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
+              str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER}
+
+
+def descriptor(spec):
+    """Return the ParameterDescriptor of a :class:`musculo_ros.config.ParamSpec`."""
+    unit = '' if spec.unit == '-' else f' [{spec.unit}]'
+    result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
+                                 description=f'{spec.description}{unit}')
+    if spec.kind is float and spec.minimum is not None:
+        result.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]
+        result.additional_constraints = f'in [{spec.minimum:g}, {spec.maximum:g}]{unit}'
+    return result
+
+
+def declare_parameters(node, specs):
+    """
+    Declare ``specs`` on ``node`` and return their values as ``{name: value}``.
+
+    An override of the wrong type or out of range raises
+    :class:`InvalidParameter` naming it.
+    """
+    values = {}
+    for spec in specs:
+        try:
+            parameter = node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except InvalidParameterTypeException as error:
+            raise InvalidParameter(spec.name, f'must be of type {spec.kind.__name__} '
+                                              f'({error})') from None
+        except InvalidParameterValueException as error:
+            raise InvalidParameter(spec.name, _rclpy_reason(error)) from None
+        except ParameterException as error:
+            raise InvalidParameter(spec.name, str(error)) from None
+        values[spec.name] = parameter.value
+    return values
+
+
+def declare_rig(node, specs=()):
+    """Declare the rig parameters and ``specs``; return ``(RigConfig, {name: value})``."""
+    values = declare_parameters(node, RIG_PARAMETERS + tuple(specs))
+    return config_from_parameters(values), values
+
+
+def updated_values(node, specs, parameters):
+    """Return the current values of ``specs`` with ``parameters`` (being set) applied."""
+    values = {spec.name: node.get_parameter(spec.name).value for spec in specs}
+    values.update({p.name: p.value for p in parameters if p.name in values})
+    return values
+
+
+def _rclpy_reason(error):
+    text = str(error).strip()
+    return text.splitlines()[-1] if text else 'invalid value'
+
+
+def run(node_class, args=None):
+    """
+    Run one node the way ros2/demos do; the ``main`` of every executable.
+
+    Returns the process exit status: 0 after a clean shutdown, 2 when the
+    node refused its parameters.
+    """
+    rclpy.init(args=args)
+    try:
+        node = node_class()
+    except InvalidParameter as error:
+        print(f'{node_class.executable}: error: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        # A signal can shut the context down while the executor builds its wait
+        # set; rclpy then raises RCLError rather than ExternalShutdownException.
+        if rclpy.ok(context=node.context):
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,92 @@
+"""
+``sim_rig``: the simulated rig, a drop-in substitute for the hardware.
+
+    ros2 run musculo_ros sim_rig [--ros-args -p publish_clock:=true -p real_time_factor:=5.0]
+
+Integrates the penalised equation eq:peq with the tensions received on
+``/tension_setpoints`` (zero until the first one arrives: the rig does not
+know v(theta_d)) and publishes ``sensor_msgs/JointState`` on
+``/joint_states`` at ``rate`` Hz of simulated time: position, velocity
+and effort (the muscle torque tau = -<J, F>, N m). With ``publish_clock``
+it also publishes ``/clock`` so that every node can run on
+``use_sim_time``, faster than real time by ``real_time_factor``.
+
+The loop runs on the steady clock: simulated time is wall time since
+start times the real-time factor, so it does not drift, and the state is
+the integrator's at exactly that time, whatever the timer's jitter.
+"""
+
+import sys
+import time
+
+from musculo_ros.config import SIM_RIG_PARAMETERS
+from musculo_ros.dynamics import PenalisedRig
+from musculo_ros.node_support import declare_rig, run
+from musculo_ros.topics import check_setpoint, stamp, WARN_THROTTLE
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMessage
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+class SimRig(Node):
+    """Publishes the simulated joint state and listens for tensions."""
+
+    executable = 'sim_rig'
+
+    def __init__(self):
+        super().__init__('sim_rig')
+        config, values = declare_rig(self, SIM_RIG_PARAMETERS)
+        self._rtf = values['real_time_factor']
+        self._joint_name = values['joint_name']
+        self._rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+        # Stamps: simulated time itself when we are the clock, else wall time.
+        self._epoch = 0.0 if values['publish_clock'] else time.time()
+        self._wall_start = time.monotonic()
+        self._joint_states = self.create_publisher(JointState, 'joint_states', 10)
+        self._clock = (self.create_publisher(ClockMessage, 'clock', 10)
+                       if values['publish_clock'] else None)
+        self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
+        self._period = 1.0 / values['rate']
+        self.create_timer(self._period / self._rtf, self._tick,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
+            f'real-time factor {self._rtf:g}' + (', publishing /clock' if self._clock else ''))
+
+    def sim_time(self):
+        """Return simulated seconds since start."""
+        return (time.monotonic() - self._wall_start) * self._rtf
+
+    def _on_setpoint(self, message):
+        try:
+            tensions = check_setpoint(message)
+        except ValueError as error:
+            self.get_logger().warning(f'dropped a setpoint on /tension_setpoints: {error}',
+                                      throttle_duration_sec=WARN_THROTTLE)
+            return
+        now = max(self.sim_time(), self._rig.time)
+        if list(self._rig.tensions) != tensions:
+            self._rig.set_tensions(tensions, at_time=now)
+
+    def _tick(self):
+        now = self.sim_time()
+        theta, omega = self._rig.advance(now)
+        stamp_now = stamp(self._epoch + now)
+        if self._clock is not None:
+            self._clock.publish(ClockMessage(clock=stamp_now))
+        message = JointState()
+        message.header.stamp = stamp_now
+        message.name = [self._joint_name]
+        message.position = [theta]
+        message.velocity = [omega]
+        message.effort = [self._rig.torque()]
+        self._joint_states.publish(message)
+
+
+def main(args=None):
+    return run(SimRig, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

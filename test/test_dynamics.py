@@ -1,0 +1,152 @@
+"""The eq:peq integrator against an independent tight-tolerance reference."""
+
+from musculo_ros.dynamics import PenalisedRig, penalty_torque
+from musculo_ros.model import internal_force, potential_slope
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from conftest import PAPER_CASES
+
+
+def reference_solution(config, tensions_schedule, t_end):
+    """
+    Solve eq:peq independently: Radau at rtol 1e-12, region by region.
+
+    Inside the joint range, above theta_max and below theta_min the
+    right-hand side is smooth; each region is integrated with its own
+    smooth equation until a directed event says the link left it.
+    ``tensions_schedule`` is a list of ``(t_start, tensions)``. Returns a
+    function of an array of times giving theta.
+    """
+    geometry, dyn = config.geometry, config.dynamics
+    pieces = []
+    y = np.array([config.theta0, config.omega0])
+    breaks = [t for t, _ in tensions_schedule[1:]] + [t_end]
+    t = 0.0
+
+    def region_of(theta, speed):
+        if theta > dyn.theta_max or (theta == dyn.theta_max and speed > 0):
+            return 'above'
+        if theta < dyn.theta_min or (theta == dyn.theta_min and speed < 0):
+            return 'below'
+        return 'inside'
+
+    for (_, tensions), stop in zip(tensions_schedule, breaks):
+        region = region_of(*y)
+        while t < stop:
+            def rhs(_t, state, region=region, tensions=tensions):
+                push = {'inside': 0.0,
+                        'above': (state[0] - dyn.theta_max) / dyn.penalty_epsilon,
+                        'below': (state[0] - dyn.theta_min) / dyn.penalty_epsilon}[region]
+                force = dyn.viscosity * state[1] + push + float(
+                    potential_slope(geometry, state[0], tensions))
+                return [state[1], -force / dyn.inertia]
+
+            def cross_max(_t, state):
+                return state[0] - dyn.theta_max
+
+            def cross_min(_t, state):
+                return state[0] - dyn.theta_min
+            cross_max.terminal = cross_min.terminal = True
+            cross_max.direction = {'inside': 1.0, 'above': -1.0, 'below': 0.0}[region]
+            cross_min.direction = {'inside': -1.0, 'above': 0.0, 'below': 1.0}[region]
+            events = {'inside': [cross_max, cross_min], 'above': [cross_max],
+                      'below': [cross_min]}[region]
+            sol = solve_ivp(rhs, (t, stop), y, method='Radau', rtol=1e-12, atol=1e-12,
+                            dense_output=True, events=events)
+            pieces.append((t, sol.t[-1], sol.sol))
+            t, y = sol.t[-1], sol.y[:, -1]
+            if sol.status == 1:
+                if region == 'inside':
+                    region = 'above' if y[0] > 0.5 * (dyn.theta_min + dyn.theta_max) else 'below'
+                else:
+                    region = 'inside'
+
+    def theta(times):
+        out = np.full(len(times), np.nan)
+        for k, time in enumerate(times):
+            for lo, hi, dense in pieces:
+                if lo <= time <= hi:
+                    out[k] = dense(time)[0]
+                    break
+        return out
+    return theta
+
+
+def _jittered_times(t_end, rate, seed):
+    # Publish instants of a timer that jitters by up to half a period.
+    rng = np.random.default_rng(seed)
+    steps = (1.0 + rng.uniform(-0.5, 0.5, int(t_end * rate) + 10)) / rate
+    times = np.cumsum(steps)
+    return times[times < t_end]
+
+
+@pytest.mark.parametrize('case', PAPER_CASES)
+def test_matches_reference_over_ten_seconds(paper_config, case):
+    config = paper_config(case)
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    reference = reference_solution(config, [(0.0, forces)], 10.0)
+    times = _jittered_times(10.0, 500.0, seed=1)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+    rig.set_tensions(forces)
+    ours = np.array([rig.advance(t)[0] for t in times])
+    assert np.max(np.abs(ours - reference(times))) < 1e-6
+    if case.endswith('unstable'):
+        # The run rests on the lower limit: contact really was exercised.
+        assert ours[-1] < config.dynamics.theta_min
+
+
+def test_result_does_not_depend_on_query_times(paper_config):
+    config = paper_config('paper_sim_unstable')
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    common = np.linspace(0.5, 5.0, 10)
+    results = []
+    for rate, seed in ((37.0, 2), (1000.0, 3)):
+        rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+        rig.set_tensions(forces)
+        times = np.sort(np.concatenate([_jittered_times(5.0, rate, seed), common]))
+        states = {t: rig.advance(t) for t in times}
+        results.append(np.array([states[t] for t in common]))
+    assert np.max(np.abs(results[0] - results[1])) < 1e-9
+
+
+def test_tension_changes_apply_exactly_when_asked(paper_config):
+    config = paper_config('paper_rig_stable')
+    first = internal_force(config.geometry, config.theta_d, 7.84)
+    second = internal_force(config.geometry, 0.5, 7.84)
+    reference = reference_solution(config, [(0.0, np.zeros(2)), (0.2, first), (3.3, second)],
+                                   6.0)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+    times = _jittered_times(6.0, 200.0, seed=4)
+    ours = []
+    for t in times:
+        if ours and times[len(ours) - 1] < 0.2 <= t:
+            rig.set_tensions(first, at_time=0.2)
+        if ours and times[len(ours) - 1] < 3.3 <= t:
+            rig.set_tensions(second, at_time=3.3)
+        ours.append(rig.advance(t)[0])
+    assert np.max(np.abs(np.array(ours) - reference(times))) < 1e-6
+    assert ours[-1] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_limp_until_commanded(paper_config):
+    config = paper_config('paper_rig_stable')
+    rig = PenalisedRig(config.geometry, config.dynamics, 0.1, 0.0)
+    assert rig.advance(2.0) == (0.1, 0.0)
+    assert rig.torque() == 0.0
+
+
+def test_time_runs_forwards(paper_config):
+    config = paper_config('paper_rig_stable')
+    rig = PenalisedRig(config.geometry, config.dynamics, 0.1, 0.0)
+    rig.advance(1.0)
+    with pytest.raises(ValueError):
+        rig.advance(0.5)
+
+
+def test_penalty_pushes_back_beyond_the_limits(paper_config):
+    dyn = paper_config('paper_sim_stable').dynamics
+    assert penalty_torque(dyn, dyn.theta_max + 1e-3) == pytest.approx(1e-3 / dyn.penalty_epsilon)
+    assert penalty_torque(dyn, dyn.theta_min - 2e-3) == pytest.approx(-2e-3 / dyn.penalty_epsilon)
+    assert penalty_torque(dyn, 0.5 * (dyn.theta_min + dyn.theta_max)) == 0.0
