@@ -37,7 +37,7 @@ demo: build
 	$(IN_INSTALL) bash scripts/demo.sh
 
 report: build
-	$(IN_INSTALL) for case in config/paper_*.yaml; do stability_report --params-file $$case; echo; done
+	$(IN_INSTALL) for case in config/paper_*.yaml; do install/musculo_ros/lib/musculo_ros/stability_report --params-file $$case; echo; done
 
 bench: build
 	$(IN_INSTALL) python bench/bench_model.py

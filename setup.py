@@ -25,6 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'closed_loop_demo = musculo_ros.closed_loop_demo:main',
             'commander = musculo_ros.commander:main',
             'sim_rig = musculo_ros.sim_rig:main',
             'stability_monitor = musculo_ros.stability_monitor:main',

@@ -11,7 +11,7 @@ prediction of :mod:`musculo_ros.stability`.
 from dataclasses import dataclass
 import math
 
-from musculo_ros.model import potential
+from musculo_ros.model import joint_torque, potential
 
 WAITING = 'waiting'
 CONVERGING = 'converging'
@@ -60,8 +60,10 @@ class ConvergenceTracker:
     The state of a run: waiting, converging, converged, diverged or stale.
 
     ``converged``: |theta - theta_d| < tolerance for ``settle_window``
-    seconds; the settling time is from the first joint state after the
-    command to the entry into that band. ``diverged``: the link left the
+    seconds; the settling time runs from the first joint state that
+    shows the command applied (its effort equals -<J(theta), F> of the
+    commanded F; any state, where the rig reports no effort) to the entry
+    into that band. ``diverged``: the link left the
     basin it started in, or came to rest (|omega| < rest_velocity for
     ``settle_window``) away from theta_d.
     """
@@ -111,7 +113,7 @@ class ConvergenceTracker:
         self._stale = True
         self.state = STALE
 
-    def update(self, t, theta, omega):
+    def update(self, t, theta, omega, effort=None):
         """Take one joint state at time ``t`` (s) and return the run's state."""
         if self._stale:
             # Data is back (after a restart of the rig, say): watch a new run.
@@ -124,6 +126,8 @@ class ConvergenceTracker:
         if self.analysis is None:
             return self.state
         if self._start is None:
+            if effort is not None and not self._applied(theta, effort):
+                return self.state  # the rig has not taken the command yet
             self._start = t
             self.prediction = predict(self.analysis, self._geometry, theta, omega,
                                       self._inertia)
@@ -139,6 +143,11 @@ class ConvergenceTracker:
                 basin[0] <= theta <= basin[1]):
             self.state = DIVERGED
         return self.state
+
+    def _applied(self, theta, effort):
+        expected = float(joint_torque(self._geometry, theta, self.analysis.tensions))
+        scale = sum(abs(f) for f in self.analysis.tensions) * self._geometry.L0
+        return abs(effort - expected) <= 1e-9 * scale
 
     def _track_band(self, t, theta):
         if abs(theta - self.theta_d) < self.tolerance:

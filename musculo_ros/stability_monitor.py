@@ -111,10 +111,12 @@ class StabilityMonitor(Node):
         try:
             index = list(message.name).index(self._joint_name)
             theta = float(message.position[index])
-            omega = float(message.velocity[index]) if message.velocity else math.nan
+            omega = float(message.velocity[index])
+            effort = float(message.effort[index]) if message.effort else None
         except (ValueError, IndexError):
             self.get_logger().warning(
-                f'dropped a joint state: name/position lack joint {self._joint_name!r}',
+                f'dropped a joint state: name, position or velocity lack joint '
+                f'{self._joint_name!r}',
                 throttle_duration_sec=WARN_THROTTLE)
             return
         if not (math.isfinite(theta) and math.isfinite(omega)):
@@ -123,7 +125,7 @@ class StabilityMonitor(Node):
             return
         self._last_joint_state = time.monotonic()
         before = self._tracker.state
-        after = self._tracker.update(seconds(message.header.stamp), theta, omega)
+        after = self._tracker.update(seconds(message.header.stamp), theta, omega, effort)
         if after != before:
             self._log_transition(before, after)
 

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The main job: the stability reports of the paper's four cases.
+# The main job: the paper's four cases in closed loop over DDS, faster than real time.
+# Run inside the install tree (source install/setup.bash first; `make demo` does).
 set -euo pipefail
-for case in paper_sim_stable paper_sim_unstable paper_rig_stable paper_rig_unstable; do
-    echo "=================== ${case} ==================="
-    stability_report --params-file "config/${case}.yaml"
-    echo
-done
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 100 + 1 ))}"
+# Where `ros2 run musculo_ros <exe>` looks: <prefix>/lib/musculo_ros.
+prefix=$(python -c 'from ament_index_python.packages import get_package_prefix as p; print(p("musculo_ros"))')
+"$prefix/lib/musculo_ros/closed_loop_demo" "$@"
