@@ -18,7 +18,7 @@ import time
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
 from musculo_ros.topics import LATCHED, seconds
-import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
@@ -80,11 +80,18 @@ class Observer(Node):
     def __init__(self, context=None):
         super().__init__('musculo_ros_observer', context=context)
         self.reset()
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
         self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, 50)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
         self.create_subscription(Float64, 'theta_d', self._on_theta_d, LATCHED)
         self.create_subscription(ClockMessage, 'clock', self._on_clock, 10)
+
+    def destroy_node(self):
+        self._executor.remove_node(self)
+        self._executor.shutdown()
+        return super().destroy_node()
 
     def reset(self):
         """Forget what was seen, before a new run."""
@@ -124,7 +131,7 @@ class Observer(Node):
         """Spin until ``predicate()`` holds or ``timeout`` wall seconds pass; return it."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            rclpy.spin_once(self, timeout_sec=0.05)
+            self._executor.spin_once(timeout_sec=0.05)
             if predicate():
                 return True
         return bool(predicate())
