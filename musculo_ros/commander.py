@@ -24,6 +24,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray
 
+
 class Ramp:
     """Linear blend from one setpoint to the next over ``duration`` seconds (0: a step)."""
 

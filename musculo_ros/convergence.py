@@ -165,8 +165,8 @@ class ConvergenceTracker:
 
     def _track_rest(self, t, theta, omega):
         distance = abs(theta - self.theta_d)
-        if abs(omega) < self.rest_velocity and distance >= max(10.0 * self.tolerance,
-                                                                _ELSEWHERE_MIN_DISTANCE):
+        far = distance >= max(10.0 * self.tolerance, _ELSEWHERE_MIN_DISTANCE)
+        if abs(omega) < self.rest_velocity and far:
             if self._rest_entry is None:
                 self._rest_entry = t
             if t - self._rest_entry >= self.settle_window:
@@ -176,7 +176,7 @@ class ConvergenceTracker:
 
     @property
     def consistent(self):
-        """False when what was seen contradicts the prediction (or the theorem)."""
+        """Return False when what was seen contradicts the prediction."""
         if self.prediction is None or self.prediction.converges is None:
             return True
         if self.state == CONVERGED:

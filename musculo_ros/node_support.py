@@ -11,6 +11,7 @@ down cleanly; a bad parameter ends the process with one line and exit
 status 2.
 """
 
+import re
 import sys
 
 from musculo_ros.config import config_from_parameters, RIG_PARAMETERS
@@ -21,6 +22,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
 
+_TYPE_NAMES = {float: 'double (write 1.0, not 1)', bool: 'bool', str: 'string', int: 'integer'}
 _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
               str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER}
 
@@ -49,10 +51,15 @@ def declare_parameters(node, specs):
         try:
             parameter = node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except InvalidParameterTypeException as error:
-            raise InvalidParameter(spec.name, f'must be of type {spec.kind.__name__} '
-                                              f'({error})') from None
+            found = re.search(r"to '(.*)' of type '(\w+)'", str(error))
+            got = f', got {found.group(1)!r} ({found.group(2)})' if found else ''
+            raise InvalidParameter(spec.name, f'must be of type {_TYPE_NAMES[spec.kind]}'
+                                              f'{got}') from None
         except InvalidParameterValueException as error:
-            raise InvalidParameter(spec.name, _rclpy_reason(error)) from None
+            found = re.search(r'Invalid parameter value \((.*)\) for parameter', str(error))
+            got = f', got {found.group(1)}' if found else ''
+            raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
+                                              f' {spec.unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
         values[spec.name] = parameter.value
@@ -70,11 +77,6 @@ def updated_values(node, specs, parameters):
     values = {spec.name: node.get_parameter(spec.name).value for spec in specs}
     values.update({p.name: p.value for p in parameters if p.name in values})
     return values
-
-
-def _rclpy_reason(error):
-    text = str(error).strip()
-    return text.splitlines()[-1] if text else 'invalid value'
 
 
 def run(node_class, args=None):

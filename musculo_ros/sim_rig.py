@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+
 class SimRig(Node):
     """Publishes the simulated joint state and listens for tensions."""
 

@@ -17,7 +17,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from musculo_ros.config import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
-from musculo_ros.convergence import (ConvergenceTracker, CONVERGED, CONVERGING, DIVERGED,
+from musculo_ros.convergence import (CONVERGED, ConvergenceTracker, CONVERGING, DIVERGED,
                                      STALE, WAITING)
 from musculo_ros.node_support import declare_rig, run
 from musculo_ros.stability import analyse
@@ -43,7 +43,7 @@ def summary_line(analysis):
     basin = ('none' if analysis.basin is None
              else f'[{analysis.basin[0]:+.4f}, {analysis.basin[1]:+.4f}]')
     return (f'theta_d = {analysis.theta_d:.6f} rad, F = ({analysis.tensions[0]:.4f}, '
-            f'{analysis.tensions[1]:.4f}) N: {theorem}; P\'\'(theta_d) = '
+            f"{analysis.tensions[1]:.4f}) N: {theorem}; P''(theta_d) = "
             f'{analysis.stiffness:+.5g} N m/rad ({analysis.exact_verdict}); '
             f'equilibria {equilibria} rad (s stable, u unstable); basin {basin} rad')
 

@@ -182,7 +182,8 @@ def test_clean_shutdown_on_signals(observer, processes, name, sig):
     ('commander', {'theta_d': 2.0}, 'theta_d: must lie in the joint range'),
     ('commander', {'theta_d': 5.0}, 'theta_d: '),
     ('commander', {'control__max_tension': 7.5}, 'control.max_tension'),
-    ('sim_rig', {'rate': 'fast'}, 'rate: must be of type float'),
+    ('sim_rig', {'rate': 'fast'}, "rate: must be of type double (write 1.0, not 1), got 'fast'"),
+    ('commander', {'publish_rate': 0.001}, 'publish_rate: must lie in [0.1, 1000] Hz, got 0.001'),
     ('sim_rig', {'geometry__b1': 0.3}, 'geometry.b1: eq:assum2'),
     ('stability_monitor', {'tolerance': -1.0}, 'tolerance: '),
 ])

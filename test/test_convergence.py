@@ -1,0 +1,89 @@
+"""The monitor's core: states, settling time and consistency, without ROS."""
+
+import math
+
+from musculo_ros.convergence import ConvergenceTracker
+from musculo_ros.dynamics import PenalisedRig
+from musculo_ros.model import internal_force, joint_torque
+from musculo_ros.stability import analyse
+import pytest
+
+
+def simulate(config, tracker, t_end, rate=200.0, command_at=0.0):
+    """Feed the tracker joint states of a simulated run; tensions from ``command_at``."""
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    tracker.command(analyse(config, with_stable_set=False), config.geometry,
+                    config.dynamics.inertia)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+    states = []
+    for k in range(int(t_end * rate) + 1):
+        t = k / rate
+        if t >= command_at and not rig.tensions.any():
+            rig.set_tensions(forces, at_time=t)
+        theta, omega = rig.advance(t)
+        states.append(tracker.update(t, theta, omega, rig.torque()))
+    return states
+
+
+def test_stable_case_converges_with_the_linearisations_settling_time(paper_config):
+    config = paper_config('paper_sim_stable')
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    states = simulate(config, tracker, 8.0, command_at=1.0)
+    assert states[0] == 'waiting'  # limp until the command reaches the rig
+    assert 'converging' in states and states[-1] == 'converged'
+    assert tracker.consistent
+    # Slow mode of I x'' + mu x' + P'' x = 0 from pi/18 down to 1e-3 rad.
+    lin = analyse(config, with_stable_set=False).linearisation
+    slow, fast = sorted((-z.real for z in lin.eigenvalues))
+    amplitude = (math.pi / 12 - math.pi / 18) * fast / (fast - slow)
+    assert tracker.settling_time == pytest.approx(math.log(amplitude / 1e-3) / slow, abs=0.02)
+
+
+def test_unstable_case_diverges_to_the_joint_limit(paper_config):
+    config = paper_config('paper_sim_unstable')
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    states = simulate(config, tracker, 40.0)
+    assert states[-1] == 'diverged'
+    assert tracker.resting_place() == 'joint_limit'
+    assert tracker.consistent
+    assert not tracker.prediction.converges
+
+
+def test_contradiction_is_flagged(paper_config):
+    # Predicted to converge, but the "rig" rests far away: inconsistent.
+    config = paper_config('paper_rig_stable')
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    analysis = analyse(config, with_stable_set=False)
+    tracker.command(analysis, config.geometry, config.dynamics.inertia)
+    for k in range(200):
+        tracker.update(k * 0.01, 0.6, 0.0)
+    assert tracker.state == 'diverged'
+    assert tracker.prediction.converges
+    assert not tracker.consistent
+
+
+def test_stale_and_recovery_and_clock_restart(paper_config):
+    config = paper_config('paper_rig_stable')
+    tracker = ConvergenceTracker(1e-3, 0.2, 1e-3)
+    analysis = analyse(config, with_stable_set=False)
+    tracker.command(analysis, config.geometry, config.dynamics.inertia)
+    for k in range(100):
+        tracker.update(k * 0.01, config.theta_d, 0.0)
+    assert tracker.state == 'converged'
+    tracker.mark_stale()
+    assert tracker.state == 'stale'
+    # The rig restarts: its clock starts again from zero.
+    tracker.update(0.0, config.theta0, 0.0)
+    assert tracker.state == 'converging'
+    assert math.isnan(tracker.settling_time)
+
+
+def test_effort_of_an_old_command_does_not_start_the_clock(paper_config):
+    config = paper_config('paper_rig_stable')
+    tracker = ConvergenceTracker(1e-3, 0.2, 1e-3)
+    tracker.command(analyse(config, with_stable_set=False), config.geometry,
+                    config.dynamics.inertia)
+    assert tracker.update(0.0, 0.1, 0.0, effort=0.0) == 'waiting'
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    effort = float(joint_torque(config.geometry, 0.1, forces))
+    assert tracker.update(0.01, 0.1, 0.0, effort=effort) == 'converging'

@@ -1,0 +1,63 @@
+"""The install tree that ``ros2 run`` and ``ros2 launch`` rely on."""
+
+import ast
+import os
+import pathlib
+
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from conftest import executable, REPO
+import musculo_ros
+import pytest
+
+EXECUTABLES = ('sim_rig', 'commander', 'stability_monitor', 'stability_report',
+               'closed_loop_demo')
+
+
+def test_tests_run_against_the_install_tree():
+    prefix = pathlib.Path(get_package_prefix('musculo_ros')).resolve()
+    assert pathlib.Path(musculo_ros.__file__).resolve().is_relative_to(prefix)
+
+
+@pytest.mark.parametrize('name', EXECUTABLES)
+def test_executables_are_where_ros2_run_looks(name):
+    assert executable(name).endswith(os.path.join('lib', 'musculo_ros', name))
+
+
+def test_share_holds_manifest_config_and_launch():
+    share = pathlib.Path(get_package_share_directory('musculo_ros'))
+    assert (share / 'package.xml').is_file()
+    for source in (REPO / 'config').glob('*.yaml'):
+        assert (share / 'config' / source.name).read_text() == source.read_text()
+    assert (share / 'launch' / 'sim.launch.py').is_file()
+
+
+def _launch_nodes(path):
+    """Return the keyword arguments of every launch_ros Node(...) in a launch file."""
+    nodes = []
+    for call in ast.walk(ast.parse(path.read_text())):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', None) == 'Node':
+            nodes.append({kw.arg: kw.value for kw in call.keywords})
+    return nodes
+
+
+def _launch_arguments(path):
+    return {call.args[0].value for call in ast.walk(ast.parse(path.read_text()))
+            if isinstance(call, ast.Call) and getattr(call.func, 'id', None) ==
+            'DeclareLaunchArgument'}
+
+
+def test_sim_launch_file_starts_installed_executables_with_installed_config():
+    # `launch` cannot be installed here: check what it would resolve instead.
+    path = pathlib.Path(get_package_share_directory('musculo_ros')) / 'launch' / 'sim.launch.py'
+    compile(path.read_text(), str(path), 'exec')
+    nodes = _launch_nodes(path)
+    assert sorted(n['executable'].value for n in nodes) == \
+        ['commander', 'sim_rig', 'stability_monitor']
+    for node in nodes:
+        assert node['package'].value == 'musculo_ros'
+        executable(node['executable'].value)
+    assert _launch_arguments(path) == {'params_file', 'theta_d', 'use_sim_time'}
+    text = path.read_text()
+    assert "'paper_rig_stable.yaml'" in text
+    assert (pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
+            / 'paper_rig_stable.yaml').is_file()
