@@ -11,7 +11,7 @@
     a simulated rig, a commander and a stability monitor.
   </description>
   <maintainer email="dev@musculo-ros.org">musculo_ros developers</maintainer>
-  <license>Apache-2.0</license>
+  <license>BSD-3-Clause</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -22,7 +22,7 @@ setup(
     maintainer_email='dev@musculo-ros.org',
     description='Model, stability analysis, simulator and nodes for a one-link, '
                 'two-muscle musculoskeletal rig with routing points.',
-    license='Apache-2.0',
+    license='BSD-3-Clause',
     entry_points={
         'console_scripts': [
             'closed_loop_demo = musculo_ros.closed_loop_demo:main',

@@ -98,6 +98,7 @@ class Observer(Node):
         self.status = self.level = self.joint_state = self.setpoint = None
         self.theta_d = self.clock = None
         self.joint_states = self.setpoints = 0
+        self.trajectory = []  # (stamp s, position rad, velocity rad/s, effort N m)
 
     def _on_diagnostics(self, message):
         for status in message.status:
@@ -109,6 +110,8 @@ class Observer(Node):
     def _on_joint_state(self, message):
         self.joint_state = message
         self.joint_states += 1
+        self.trajectory.append((seconds(message.header.stamp), message.position[0],
+                                message.velocity[0], message.effort[0]))
 
     def _on_setpoint(self, message):
         self.setpoint = list(message.data)

@@ -96,6 +96,8 @@ SIM_RIG_PARAMETERS = (
     ParamSpec('publish_clock', False, '-',
               'publish /clock so that nodes can run on use_sim_time'),
     ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
+    ParamSpec('initial_tensions', [0.0, 0.0], 'N',
+              'tensions [F1, F2] applied from t = 0 until the first setpoint (default: limp)'),
 )
 
 MONITOR_PARAMETERS = (
@@ -181,6 +183,11 @@ def check_value(spec, value):
                                               f'{spec.unit}, got {value!r}{hint}')
         if not math.isfinite(value):
             raise InvalidParameter(spec.name, f'must be finite, got {value}')
+    elif spec.kind is list:
+        if len(value) != len(spec.default) or not all(
+                isinstance(x, float) and math.isfinite(x) and x >= 0.0 for x in value):
+            raise InvalidParameter(spec.name, f'must be {len(spec.default)} finite, non-negative '
+                                              f'numbers in {spec.unit}, got {list(value)}')
     elif not isinstance(value, spec.kind):
         raise InvalidParameter(spec.name, f'must be of type {spec.kind.__name__}, got {value!r}')
     if spec.minimum is not None and not (spec.minimum <= value <= spec.maximum):

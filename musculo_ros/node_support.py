@@ -14,7 +14,7 @@ status 2.
 import re
 import sys
 
-from musculo_ros.config import config_from_parameters, RIG_PARAMETERS
+from musculo_ros.config import check_value, config_from_parameters, RIG_PARAMETERS
 from musculo_ros.errors import InvalidParameter
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
@@ -22,9 +22,11 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
 
-_TYPE_NAMES = {float: 'double (write 1.0, not 1)', bool: 'bool', str: 'string', int: 'integer'}
+_TYPE_NAMES = {float: 'double (write 1.0, not 1)', bool: 'bool', str: 'string', int: 'integer',
+               list: 'double array (write [1.0, 2.0])'}
 _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
-              str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER}
+              str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
+              list: ParameterType.PARAMETER_DOUBLE_ARRAY}
 
 
 def descriptor(spec):
@@ -62,7 +64,10 @@ def declare_parameters(node, specs):
                                               f' {spec.unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
-        values[spec.name] = parameter.value
+        values[spec.name] = (list(parameter.value) if spec.kind is list
+                             else parameter.value)
+    for spec in specs:
+        check_value(spec, values[spec.name])
     return values
 
 

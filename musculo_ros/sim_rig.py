@@ -10,6 +10,8 @@ know v(theta_d)) and publishes ``sensor_msgs/JointState`` on
 and effort (the muscle torque tau = -<J, F>, N m). With ``publish_clock``
 it also publishes ``/clock`` so that every node can run on
 ``use_sim_time``, faster than real time by ``real_time_factor``.
+``initial_tensions`` loads the rig from t = 0 (the paper's step input at
+the start), for runs that must be compared with a solution from t = 0.
 
 The loop runs on the steady clock: simulated time is wall time since
 start times the real-time factor, so it does not drift, and the state is
@@ -41,6 +43,8 @@ class SimRig(Node):
         self._rtf = values['real_time_factor']
         self._joint_name = values['joint_name']
         self._rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+        if any(values['initial_tensions']):
+            self._rig.set_tensions(values['initial_tensions'])
         # Stamps: simulated time itself when we are the clock, else wall time.
         self._epoch = 0.0 if values['publish_clock'] else time.time()
         self._wall_start = time.monotonic()

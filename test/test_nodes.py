@@ -9,13 +9,17 @@ its own (conftest.py).
 import math
 import signal
 
+from conftest import PAPER_CASES
 from musculo_ros.closed_loop import NodeProcess, Observer, ros_arguments, run_case
+from musculo_ros.model import internal_force
 from musculo_ros.topics import setpoint_message
+import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from std_msgs.msg import Float64MultiArray
+from test_dynamics import reference_solution
 
 # Wall-clock deadlines (s): generous, since a loaded CI machine is slow.
 DISCOVERY = 20.0
@@ -141,6 +145,23 @@ def test_monitor_reports_stale_and_recovers(observer, processes):
     assert observer.status['consistent'] == 'true'
 
 
+@pytest.mark.parametrize('case', PAPER_CASES)
+def test_published_angle_matches_the_reference(observer, processes, paper_config, config_dir,
+                                               case):
+    config = paper_config(case)
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    processes('sim_rig', config_dir / f'{case}.yaml', publish_clock=True, real_time_factor=2.0,
+              rate=500.0, initial_tensions=[float(f) for f in forces])
+    assert spin(observer, lambda: observer.trajectory and observer.trajectory[-1][0] >= 10.0)
+    stamps, positions = np.array([(t, p) for t, p, _, _ in observer.trajectory if t <= 10.0]).T
+    reference = reference_solution(config, [(0.0, forces)], 10.0)
+    assert np.max(np.abs(positions - reference(stamps))) < 1e-6
+    # Gaps in what a subscriber sees are fine; the published times are sim time.
+    assert np.all(np.diff(stamps) > 0)
+    if case.endswith('unstable'):
+        assert np.any(positions < config.dynamics.theta_min)  # contact was exercised
+
+
 def test_malformed_setpoints_neither_crash_nor_move_the_rig(observer, processes):
     sim = processes('sim_rig', theta0=0.1, rate=200.0)
     publisher = observer.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
@@ -185,6 +206,7 @@ def test_clean_shutdown_on_signals(observer, processes, name, sig):
     ('sim_rig', {'rate': 'fast'}, "rate: must be of type double (write 1.0, not 1), got 'fast'"),
     ('commander', {'publish_rate': 0.001}, 'publish_rate: must lie in [0.1, 1000] Hz, got 0.001'),
     ('sim_rig', {'geometry__b1': 0.3}, 'geometry.b1: eq:assum2'),
+    ('sim_rig', {'initial_tensions': [1.0, -2.0]}, 'initial_tensions: must be 2 finite'),
     ('stability_monitor', {'tolerance': -1.0}, 'tolerance: '),
 ])
 def test_bad_parameters_end_the_node_with_one_line(processes, name, arguments, message):

@@ -1,0 +1,320 @@
+"""
+Time ``sim_rig`` over DDS: publish rate, period jitter, clock accuracy, latency.
+
+    python bench/bench_sim_rig.py [--duration 30] [--rate 1000]
+
+Run inside the install tree. Starts the installed ``sim_rig`` as its own
+process (``real_time_factor`` 1, stamps on the wall clock) and listens to
+``/joint_states`` from this one, recording for every message the receipt
+time (steady and system clock), the header stamp and what the middleware
+reports (write and receive times, publication sequence number).
+
+The rig's effort is the muscle torque -<J(theta), F>: it changes with every
+sample while the joint moves, so a joint state reflects a new setpoint when
+its effort differs from the torque the previous setpoint gives at that
+sample's angle, not merely from the previous sample's effort.
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+from musculo_ros.closed_loop import NodeProcess, ros_arguments
+from musculo_ros.config import config_from_parameters
+from musculo_ros.model import potential_slope
+from musculo_ros.topics import setpoint_message
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+SETPOINTS = ([7.84, 7.03], [7.84, 6.5])
+SETPOINT_COUNT = 50
+SETPOINT_SPACING = 0.1  # s between setpoints
+SETPOINT_TIMEOUT = 2.0  # s to wait for a setpoint to show before calling it missed
+EFFORT_TOLERANCE = 1e-12  # N m
+DISCOVERY_TIMEOUT = 30.0  # s
+DISCOVERY_MESSAGES = 10
+
+# Columns of Recorder.records.
+MONO, WALL, STAMP, SOURCE, RECEIVED, SEQUENCE, POSITION, EFFORT = range(8)
+
+
+class Recorder(Node):
+    """Records every joint state with its receipt times; publishes setpoints."""
+
+    def __init__(self):
+        super().__init__('bench_sim_rig')
+        self.records = []
+        # Deep enough that a slow spin here never drops a sample before the callback.
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, 1000)
+        self.setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
+        self.executor_ = SingleThreadedExecutor(context=self.context)
+        self.executor_.add_node(self)
+
+    def _on_joint_state(self, message, info):
+        mono, wall = time.monotonic_ns(), time.time_ns()
+        stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+        self.records.append((mono, wall, stamp, info['source_timestamp'],
+                             info['received_timestamp'], info['publication_sequence_number'],
+                             message.position[0], message.effort[0]))
+
+    def spin_until(self, predicate, timeout, process):
+        """Spin until ``predicate()`` holds; raise if ``timeout`` passes or ``process`` ends."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if process.process.poll() is not None:
+                raise RuntimeError(f'{process.name} exited with status '
+                                   f'{process.process.returncode}:\n{process.output()}')
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                raise TimeoutError(f'gave up after {timeout:g} s waiting for {process.name}')
+            self.executor_.spin_once(timeout_sec=min(remaining, 0.01))
+
+    def shutdown(self):
+        """Destroy the executor and the node."""
+        self.executor_.remove_node(self)
+        self.executor_.shutdown()
+        self.destroy_node()
+
+
+def cpu_seconds(pid):
+    """Return the user + system CPU seconds used so far by process ``pid``."""
+    with open(f'/proc/{pid}/stat') as stat:
+        fields = stat.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def machine():
+    """Return a one-line description of this machine."""
+    model = 'unknown CPU'
+    try:
+        with open('/proc/cpuinfo') as cpuinfo:
+            model = next(line.split(':', 1)[1].strip() for line in cpuinfo
+                         if line.startswith('model name'))
+    except (OSError, StopIteration):
+        pass
+    return (f'nproc {len(os.sched_getaffinity(0))}, {model}, '
+            f'Python {platform.python_version()}')
+
+
+def spread(values, scale):
+    """Return ``(p50, p99, max)`` of ``values`` times ``scale``."""
+    if len(values) == 0:
+        return (float('nan'),) * 3
+    values = np.asarray(values, dtype=float) * scale
+    return float(np.percentile(values, 50)), float(np.percentile(values, 99)), float(values.max())
+
+
+def timing(records, period):
+    """Return the rate, jitter and clock figures of a run of consecutive records."""
+    table = np.array([row[:SEQUENCE + 1] for row in records], dtype=np.int64)
+    # Relative times in seconds, as floats only after subtracting the first value.
+    rel = {column: (table[:, column] - table[0, column]) * 1e-9
+           for column in (MONO, WALL, STAMP, SOURCE, RECEIVED)}
+    count = len(records)
+    stamp_span, mono_span = rel[STAMP][-1], rel[MONO][-1]
+    intervals = {column: np.diff(rel[column]) for column in rel}
+    # Offset of the stamp from the wall clock on receipt, in ms; median of a second each end.
+    offset = (table[:, STAMP] - table[:, WALL]) * 1e-6
+    source_offset = (table[:, STAMP] - table[:, SOURCE]) * 1e-6
+    edge = max(1, min(count // 4, int(round(1.0 / period))))
+    minutes = mono_span / 60.0
+    sequence = table[:, SEQUENCE]
+    return {
+        'count': count,
+        'published': int(sequence[-1] - sequence[0] + 1),
+        'rate_stamps': (count - 1) / stamp_span,
+        'rate_receipt': (count - 1) / mono_span,
+        'intervals': intervals,
+        'gaps': {column: int(np.sum(values > 2.0 * period))
+                 for column, values in intervals.items()},
+        'longest': {column: float(values.max()) for column, values in intervals.items()},
+        'rtf': stamp_span / mono_span,
+        'rtf_wall': stamp_span / rel[WALL][-1],
+        'offset': (float(np.median(offset[:edge])), float(np.median(offset[-edge:]))),
+        'source_offset': (float(np.median(source_offset[:edge])),
+                          float(np.median(source_offset[-edge:]))),
+        'minutes': minutes,
+        'span': mono_span,
+    }
+
+
+def torque(geometry, theta, tensions):
+    """Return the joint torque -<J(theta), F> the rig reports as effort, in N m."""
+    return -float(potential_slope(geometry, theta, np.asarray(tensions, dtype=float)))
+
+
+def reflects(geometry, record, tensions):
+    """Return whether a record's effort matches the torque of ``tensions`` at its angle."""
+    return abs(record[EFFORT] - torque(geometry, record[POSITION], tensions)) <= EFFORT_TOLERANCE
+
+
+def measure_latency(recorder, process, geometry):
+    """
+    Publish the alternating setpoints and time each one until it shows.
+
+    Returns one dict per setpoint: publish times and the first record that
+    reflects it (its effort differs from the previous setpoint's torque at
+    its angle), or ``None`` when none did within SETPOINT_TIMEOUT.
+    """
+    results = []
+    previous = [0.0, 0.0]  # the rig is limp until first commanded
+    for index in range(SETPOINT_COUNT):
+        tensions = SETPOINTS[index % 2]
+        first = len(recorder.records)
+        mono, wall = time.monotonic_ns(), time.time_ns()
+        recorder.setpoints.publish(setpoint_message(tensions))
+        found = {'record': None, 'checked': first}
+
+        def shown(previous=previous, found=found):
+            records = recorder.records
+            while found['record'] is None and found['checked'] < len(records):
+                record = records[found['checked']]
+                found['checked'] += 1
+                if not reflects(geometry, record, previous):
+                    found['record'] = record
+            return found['record'] is not None
+
+        try:
+            recorder.spin_until(shown, SETPOINT_TIMEOUT, process)
+        except TimeoutError:
+            pass
+        results.append({'mono': mono, 'wall': wall, 'first': first, 'tensions': tensions,
+                        'previous': previous, 'record': found['record']})
+        spacing_end = mono * 1e-9 + SETPOINT_SPACING
+        recorder.spin_until(lambda: time.monotonic() >= spacing_end, SETPOINT_TIMEOUT, process)
+        previous = tensions
+    return results
+
+
+def latency_figures(records, results, geometry):
+    """Return latencies in s (callback, middleware, naive) and a consistency count."""
+    callback, middleware, naive = [], [], []
+    for result in results:
+        record = result['record']
+        if record is not None:
+            callback.append((record[MONO] - result['mono']) * 1e-9)
+            middleware.append((record[RECEIVED] - result['wall']) * 1e-9)
+        # The naive test: the first sample whose effort differs from the sample before.
+        start = result['first']
+        for k in range(max(start, 1), len(records)):
+            if abs(records[k][EFFORT] - records[k - 1][EFFORT]) > EFFORT_TOLERANCE:
+                naive.append((records[k][MONO] - result['mono']) * 1e-9)
+                break
+    # Every sample of the phase must carry the torque of the setpoint in force or the one
+    # before: otherwise the effort model used above does not match the rig's.
+    bounds = [r['first'] for r in results] + [len(records)]
+    unexplained = 0
+    for result, start, stop in zip(results, bounds, bounds[1:]):
+        for record in records[start:stop]:
+            if not (reflects(geometry, record, result['tensions'])
+                    or reflects(geometry, record, result['previous'])):
+                unexplained += 1
+    return callback, middleware, naive, unexplained
+
+
+def print_timing(title, figures, period, cpu):
+    """Print the rate, jitter and clock figures of one phase."""
+    expected = figures['span'] / period + 1
+    print(f'{title}: {figures["count"]} joint states in {figures["span"]:.3f} s '
+          f'(expected {expected:.0f}), publisher sequence span {figures["published"]}, '
+          f'lost in transport {figures["published"] - figures["count"]}; '
+          f'CPU in % of one core: sim_rig {100 * cpu[0]:.0f}, bench {100 * cpu[1]:.0f}')
+    print(f'  rate by stamps       {figures["rate_stamps"]:10.2f} Hz')
+    print(f'  rate by receipt      {figures["rate_receipt"]:10.2f} Hz')
+    print(f'  {"interval (us)":<22}{"p50":>9}{"p99":>9}{"max":>10}'
+          f'{"gaps>2T":>9}')
+    for name, column in (('header stamps', STAMP), ('DDS write (source)', SOURCE),
+                         ('DDS receive', RECEIVED), ('callback receipt', MONO)):
+        p50, p99, top = spread(figures['intervals'][column], 1e6)
+        print(f'  {name:<22}{p50:9.1f}{p99:9.1f}{top:10.1f}{figures["gaps"][column]:9d}')
+    start, end = figures['offset']
+    per_minute = (end - start) / figures['minutes']
+    print(f'  real-time factor     {figures["rtf"]:.6f} (stamp span / steady receipt span), '
+          f'{figures["rtf_wall"]:.6f} (/ system-clock receipt span)')
+    print(f'  stamp - receipt      start {start:+.3f} ms, end {end:+.3f} ms, '
+          f'drift {per_minute:+.4f} ms/min')
+    start, end = figures['source_offset']
+    print(f'  stamp - DDS write    start {start:+.3f} ms, end {end:+.3f} ms, '
+          f'drift {(end - start) / figures["minutes"]:+.4f} ms/min')
+
+
+def print_latency(results, callback, middleware, naive, unexplained):
+    """Print the end-to-end latency figures."""
+    missed = sum(r['record'] is None for r in results)
+    print(f'end-to-end latency, {len(results)} setpoints {SETPOINTS[0]} <-> {SETPOINTS[1]} '
+          f'every {SETPOINT_SPACING * 1e3:.0f} ms: {missed} not shown within '
+          f'{SETPOINT_TIMEOUT:g} s; {unexplained} samples matching neither setpoint')
+    print(f'  {"latency (ms)":<44}{"p50":>8}{"p99":>8}{"max":>8}')
+    for name, values in (('publish -> callback of first reflecting', callback),
+                         ('publish -> DDS receive of it (system clock)', middleware),
+                         ('naive: effort != previous sample (theta moves)', naive)):
+        p50, p99, top = spread(values, 1e3)
+        print(f'  {name:<44}{p50:8.3f}{p99:8.3f}{top:8.3f}')
+
+
+def main(argv=None):
+    """Run the benchmark and print its figures; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--duration', type=float, default=30.0,
+                        help='seconds of joint states to record (default 30)')
+    parser.add_argument('--rate', type=float, default=1000.0,
+                        help='sim_rig publish rate in Hz (default 1000)')
+    args = parser.parse_args(argv)
+    period = 1.0 / args.rate
+    geometry = config_from_parameters({}).geometry  # sim_rig runs on the defaults
+    launched = time.monotonic_ns()
+    process = NodeProcess('sim_rig', ros_arguments(rate=args.rate, real_time_factor=1.0))
+    recorder = None
+    try:
+        rclpy.init()
+        recorder = Recorder()
+        records = recorder.records
+        recorder.spin_until(lambda: len(records) >= DISCOVERY_MESSAGES, DISCOVERY_TIMEOUT,
+                            process)
+        discovery = (records[0][MONO] - launched) * 1e-9
+        start, cpu_start = len(records), cpu_seconds(process.process.pid)
+        bench_start = time.process_time()
+        end_time = time.monotonic() + args.duration
+        recorder.spin_until(lambda: time.monotonic() >= end_time, args.duration + 10.0,
+                            process)
+        steady = records[start:]
+        cpu_steady = ((cpu_seconds(process.process.pid) - cpu_start) / args.duration,
+                      (time.process_time() - bench_start) / args.duration)
+        recorder.spin_until(lambda: recorder.setpoints.get_subscription_count() > 0,
+                            DISCOVERY_TIMEOUT, process)
+        start, cpu_start = len(records), cpu_seconds(process.process.pid)
+        phase_start, bench_start = time.monotonic(), time.process_time()
+        results = measure_latency(recorder, process, geometry)
+        moving = records[start:]
+        phase = time.monotonic() - phase_start
+        cpu_moving = ((cpu_seconds(process.process.pid) - cpu_start) / phase,
+                      (time.process_time() - bench_start) / phase)
+        for result in results:
+            result['first'] -= start
+        figures = latency_figures(moving, results, geometry)
+    except (RuntimeError, TimeoutError) as error:
+        print(f'bench_sim_rig: error: {error}', file=sys.stderr)
+        return 1
+    finally:
+        if recorder is not None:
+            recorder.shutdown()
+        rclpy.try_shutdown()
+        status = process.stop()
+    print(f'machine: {machine()}')
+    print(f'sim_rig at {args.rate:g} Hz, real-time factor 1, stamps on the wall clock; '
+          f'first joint state {discovery:.2f} s after start')
+    print_timing('steady (rig limp at rest)', timing(steady, period), period, cpu_steady)
+    print_timing('while moving (latency phase)', timing(moving, period), period, cpu_moving)
+    print_latency(results, *figures)
+    print(f'sim_rig stopped with SIGINT, exit status {status}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
