@@ -74,6 +74,10 @@ class RigGeometry:
                     f'eq:assum1 needs sqrt(a_{i}{j}^2 + c_{i}{j}^2) != |b_{i}{j}| '
                     f'(routing point P_{i}{j + 1} would meet P_{i}{j}), '
                     f'both are {radius[k]:.6g} m')
+        # The constants of fdef, computed once: the simulator evaluates the
+        # model thousands of times a second, mostly on single angles.
+        object.__setattr__(self, '_fdef_constants', (
+            b * radius, a * a + b * b + c * c, np.mod(np.arctan2(c, a), 2.0 * math.pi)))
 
     @classmethod
     def from_mapping(cls, values):
@@ -95,16 +99,12 @@ class RigGeometry:
 
     def alphas(self):
         """Return the angles alpha_ij in [0, 2 pi) of fdef, shape (4,)."""
-        a, _, c = self.coefficients()
-        return np.mod(np.arctan2(c, a), 2.0 * math.pi)
+        return self._fdef_constants[2].copy()
 
     def _terms(self, theta):
         """Broadcast pieces of fdef: A, B, sin and cos of theta/2 + alpha."""
-        a, b, c = self.coefficients()
-        radius = np.hypot(a, c)
-        big_a = b * radius
-        big_b = a * a + b * b + c * c
-        phase = np.asarray(theta, dtype=float)[..., None] / 2.0 + self.alphas()
+        big_a, big_b, alpha = self._fdef_constants
+        phase = np.asarray(theta, dtype=float)[..., None] / 2.0 + alpha
         return big_a, big_b, np.sin(phase), np.cos(phase)
 
     def segment_lengths(self, theta):
@@ -112,17 +112,24 @@ class RigGeometry:
         big_a, big_b, sin_p, _ = self._terms(theta)
         return np.sqrt(big_b + 2.0 * big_a * sin_p)
 
-    def segment_length_derivatives(self, theta):
+    def segment_length_slopes(self, theta):
+        """Return dq_ij/dtheta alone, shape (..., 4)."""
+        return self.segment_length_derivatives(theta, second=False)[1]
+
+    def segment_length_derivatives(self, theta, second=True):
         """
         Return ``(q_ij, dq_ij/dtheta, d2q_ij/dtheta2)`` in closed form, each (..., 4).
 
         f' = A cos(theta/2 + alpha) / (2 f) (proof of prop:ifp) and
         f'' = -A (A sin^2 + B sin + A) / (4 f^3) (section 4), with
-        A = b sqrt(a^2 + c^2) and B = a^2 + b^2 + c^2.
+        A = b sqrt(a^2 + c^2) and B = a^2 + b^2 + c^2. With ``second=False``
+        the second derivative is skipped (None).
         """
         big_a, big_b, sin_p, cos_p = self._terms(theta)
         f = np.sqrt(big_b + 2.0 * big_a * sin_p)
         df = big_a * cos_p / (2.0 * f)
+        if not second:
+            return f, df, None
         d2f = -big_a * (big_a * sin_p * sin_p + big_b * sin_p + big_a) / (4.0 * f ** 3)
         return f, df, d2f
 
@@ -132,7 +139,7 @@ class RigGeometry:
 
     def moment_arms(self, theta):
         """Moment-arm vector J(theta) = dq/dtheta, shape (..., 2)."""
-        return _per_muscle(self.segment_length_derivatives(theta)[1])
+        return _per_muscle(self.segment_length_slopes(theta))
 
     def moment_arm_derivatives(self, theta):
         """dJ/dtheta = d2q/dtheta2, shape (..., 2)."""
