@@ -14,10 +14,13 @@ it also publishes ``/clock`` so that every node can run on
 the start), for runs that must be compared with a solution from t = 0.
 
 The loop runs on the steady clock: simulated time is wall time since
-start times the real-time factor, so it does not drift, and the state is
-the integrator's at exactly that time, whatever the timer's jitter.
+start times the real-time factor, so it does not drift. Samples lie on
+the grid k / rate of simulated time, each the integrator's state at
+exactly that time, whatever the timer's jitter; a late tick publishes the
+samples it owes.
 """
 
+import math
 import sys
 import time
 
@@ -30,6 +33,10 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+
+
+# Most samples one tick may publish to catch up; beyond, the run skips ahead.
+MAX_BURST = 100
 
 
 class SimRig(Node):
@@ -52,8 +59,9 @@ class SimRig(Node):
         self._clock = (self.create_publisher(ClockMessage, 'clock', 10)
                        if values['publish_clock'] else None)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
-        self._period = 1.0 / values['rate']
-        self.create_timer(self._period / self._rtf, self._tick,
+        self._rate = values['rate']
+        self._next_sample = 0
+        self.create_timer(1.0 / (self._rate * self._rtf), self._tick,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
@@ -70,14 +78,32 @@ class SimRig(Node):
             self.get_logger().warning(f'dropped a setpoint on /tension_setpoints: {error}',
                                       throttle_duration_sec=WARN_THROTTLE)
             return
-        now = max(self.sim_time(), self._rig.time)
-        if list(self._rig.tensions) != tensions:
-            self._rig.set_tensions(tensions, at_time=now)
+        if list(self._rig.tensions) == tensions:
+            return
+        # The samples before the setpoint arrived still see the old tensions.
+        now = self.sim_time()
+        self._catch_up(now)
+        self._rig.set_tensions(tensions, at_time=max(now, self._rig.time))
 
     def _tick(self):
-        now = self.sim_time()
-        theta, omega = self._rig.advance(now)
-        stamp_now = stamp(self._epoch + now)
+        self._catch_up(self.sim_time())
+
+    def _catch_up(self, now):
+        # Publish every sample of the k / rate grid up to now: a late tick
+        # (the timer skips periods it missed) catches up instead of leaving gaps.
+        due = math.floor(now * self._rate + 1e-9)
+        if due - self._next_sample > MAX_BURST:
+            self.get_logger().warning(
+                f'{due - self._next_sample - MAX_BURST} samples skipped: the simulation '
+                'cannot keep up with rate x real_time_factor', throttle_duration_sec=5.0)
+            self._next_sample = due - MAX_BURST
+        while self._next_sample <= due:
+            self._publish_sample(self._next_sample / self._rate)
+            self._next_sample += 1
+
+    def _publish_sample(self, sim_time):
+        theta, omega = self._rig.advance(sim_time)
+        stamp_now = stamp(self._epoch + sim_time)
         if self._clock is not None:
             self._clock.publish(ClockMessage(clock=stamp_now))
         message = JointState()
