@@ -25,14 +25,26 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray
 
 
-class Ramp:
-    """Linear blend from one setpoint to the next over ``duration`` seconds (0: a step)."""
+# What `ros2 param set /commander ...` may change; the rest is read-only.
+LIVE_PARAMETERS = ('theta_d', 'control.muscle1_tension', 'control.max_tension',
+                   'publish_rate', 'ramp_time')
 
-    def __init__(self, start, target, t_start, duration):
+
+class Ramp:
+    """
+    Linear blend from one setpoint to the next over ``duration`` seconds (0: a step).
+
+    The blend starts at the first ``at(t)``: under ``use_sim_time`` the
+    clock reads zero until the first /clock message arrives.
+    """
+
+    def __init__(self, start, target, duration):
         self.start, self.target = np.asarray(start, float), np.asarray(target, float)
-        self.t_start, self.duration = t_start, duration
+        self.t_start, self.duration = None, duration
 
     def at(self, t):
+        if self.t_start is None:
+            self.t_start = t
         if self.duration <= 0.0:
             return self.target
         share = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
@@ -47,13 +59,13 @@ class Commander(Node):
     def __init__(self):
         super().__init__('commander')
         self._specs = RIG_PARAMETERS + COMMANDER_PARAMETERS
-        config, values = declare_rig(self, COMMANDER_PARAMETERS)
+        config, values = declare_rig(self, COMMANDER_PARAMETERS, LIVE_PARAMETERS)
         self._ramp_time = values['ramp_time']
         tensions = self._plan(config)
         self._setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
         self._theta_d = self.create_publisher(Float64, 'theta_d', LATCHED)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
-        self._ramp = Ramp(np.zeros(2), tensions, self._now(), self._ramp_time)
+        self._ramp = Ramp(np.zeros(2), tensions, self._ramp_time)
         self._publish_target(config.theta_d, tensions)
         self._timer = self.create_timer(1.0 / values['publish_rate'], self._publish_setpoint)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -83,11 +95,12 @@ class Commander(Node):
         except InvalidParameter as error:
             self.get_logger().warning(f'refused: {error}')
             return SetParametersResult(successful=False, reason=str(error))
-        now = self._now()
         self._ramp_time = values['ramp_time']
-        self._ramp = Ramp(self._ramp.at(now), tensions, now, self._ramp_time)
+        self._ramp = Ramp(self._ramp.at(self._now()), tensions, self._ramp_time)
         if any(p.name == 'publish_rate' for p in parameters):
             self._timer.timer_period_ns = int(1e9 / values['publish_rate'])
+        # The new setpoint goes out at once, and before the target it belongs to.
+        self._publish_setpoint()
         self._publish_target(config.theta_d, tensions)
         return SetParametersResult(successful=True)
 

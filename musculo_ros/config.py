@@ -4,7 +4,7 @@ Parameters: their one definition, the rig defaults, parameter files, RigConfig.
 Every node and tool reads its parameters through this module: the specs
 below are the single source of names, defaults, units, ranges and
 descriptions (the ROS nodes turn them into ``ParameterDescriptor``s in
-:mod:`musculo_ros.ros_params`), and :func:`config_from_parameters` is the
+:mod:`musculo_ros.node_support`), and :func:`config_from_parameters` is the
 single place where flat parameter values become core objects.
 
 With no parameter file every node runs the experiment's stable
@@ -102,9 +102,12 @@ SIM_RIG_PARAMETERS = (
 
 MONITOR_PARAMETERS = (
     ParamSpec('tolerance', 1e-3, 'rad', 'band |theta - theta_d| counted as converged',
-              0.0, 1.0),
+              1e-9, 1.0),
     ParamSpec('settle_window', 0.5, 's',
-              'time theta must stay in the band (or at rest elsewhere) to settle', 0.0, 60.0),
+              'time theta must stay in the band (or at rest elsewhere) to settle', 1e-3, 60.0),
+    ParamSpec('effort_tolerance', 1e-6, 'N m',
+              'a joint state shows a command applied when its effort is -<J, F> within this',
+              0.0, 1000.0),
     ParamSpec('rest_velocity', 1e-3, 'rad/s',
               'speed below which the link counts as at rest', 0.0, 10.0),
     ParamSpec('stale_timeout', 1.0, 's',
@@ -227,10 +230,13 @@ def config_from_parameters(values):
         raise InvalidParameter('control.max_tension',
                                f'must be at least control.muscle1_tension '
                                f'({control.muscle1_tension} N)')
-    for name in ('theta_d', 'theta0'):
-        if not dynamics.theta_min <= merged[name] <= dynamics.theta_max:
-            raise InvalidParameter(name, f'must lie in the joint range [{dynamics.theta_min:.6g}, '
-                                         f'{dynamics.theta_max:.6g}] rad, got {merged[name]}')
+    if not dynamics.theta_min < merged['theta_d'] < dynamics.theta_max:
+        raise InvalidParameter('theta_d', f'must lie inside the joint range '
+                                          f'({dynamics.theta_min:.6g}, {dynamics.theta_max:.6g}) '
+                                          f'rad, got {merged["theta_d"]}')
+    if not dynamics.theta_min <= merged['theta0'] <= dynamics.theta_max:
+        raise InvalidParameter('theta0', f'must lie in the joint range [{dynamics.theta_min:.6g}, '
+                                         f'{dynamics.theta_max:.6g}] rad, got {merged["theta0"]}')
     theta0_value = merged['analysis.theta0'] or None
     if theta0_value is not None:
         resolve_theta0(geometry, theta0_value)

@@ -19,36 +19,49 @@ CONVERGED = 'converged'
 DIVERGED = 'diverged'
 STALE = 'stale'
 
-# A link resting this far (or farther) from theta_d has settled somewhere else,
-# even where that is no equilibrium the analysis found (rad, at least).
-_ELSEWHERE_MIN_DISTANCE = 1e-2
+# A link at rest within this distance of an equilibrium other than theta_d
+# (rad, at least; or ten tolerances) has settled there.
+_NEAR_EQUILIBRIUM = 1e-2
 
 
 @dataclass
 class Prediction:
     """What the theory says of the current command from the state it started in."""
 
-    converges: bool  # None: the exact criterion is degenerate, no prediction
+    converges: bool  # None: no prediction either way
     reason: str
 
 
-def predict(analysis, geometry, theta, omega, inertia):
+def in_basin(analysis, dynamics, theta):
+    """
+    Return whether theta lies in the basin of theta_d.
+
+    A basin end at a joint limit is no barrier: the penalty of eq:peq holds
+    the link in, and it may go past the limit and come back.
+    """
+    lo, hi = analysis.basin
+    return ((lo <= dynamics.theta_min or theta >= lo)
+            and (hi >= dynamics.theta_max or theta <= hi))
+
+
+def predict(analysis, geometry, dynamics, theta, omega):
     """
     Predict convergence to theta_d from (theta, omega) under constant tensions.
 
-    Converges if theta_d is exactly asymptotically stable and the state
-    lies in its energy basin: theta in the basin interval and the energy
-    V = I omega^2/2 + P(theta) below the lowest barrier.
+    True if theta_d is exactly asymptotically stable and the state lies in
+    its energy basin (theta in the basin, V = I omega^2/2 + P(theta) below the
+    lowest barrier); False if theta_d is unstable; None otherwise: from
+    beyond a barrier, or with more energy, the link may or may not get there.
     """
     if analysis.exact_verdict == 'degenerate':
         return Prediction(None, "P''(theta_d) = 0: no local prediction")
     if analysis.exact_verdict == 'unstable':
         return Prediction(False, "P''(theta_d) < 0: theta_d is unstable")
-    lo, hi = analysis.basin
-    if not lo <= theta <= hi:
-        return Prediction(False, f'theta = {theta:.4f} rad starts outside the basin '
-                                 f'[{lo:.4f}, {hi:.4f}]')
-    energy = 0.5 * inertia * omega * omega + float(
+    if analysis.basin is None:
+        return Prediction(None, 'theta_d is no interior equilibrium of these tensions')
+    if not in_basin(analysis, dynamics, theta):
+        return Prediction(None, f'theta = {theta:.4f} rad starts beyond a potential barrier')
+    energy = 0.5 * dynamics.inertia * omega * omega + float(
         potential(geometry, theta, analysis.theta_d, analysis.tensions))
     if energy >= analysis.energy_margin:
         return Prediction(None, 'starts with more energy than the lowest barrier')
@@ -62,16 +75,19 @@ class ConvergenceTracker:
     ``converged``: |theta - theta_d| < tolerance for ``settle_window``
     seconds; the settling time runs from the first joint state that
     shows the command applied (its effort equals -<J(theta), F> of the
-    commanded F; any state, where the rig reports no effort) to the entry
-    into that band. ``diverged``: the link left the
-    basin it started in, or came to rest (|omega| < rest_velocity for
-    ``settle_window``) away from theta_d.
+    commanded F within ``effort_tolerance``; any state, where the rig
+    reports no effort) to the entry into that band. ``diverged``: the
+    link left the basin it started in, or came to rest (|omega| <
+    rest_velocity for ``settle_window``) at an equilibrium other than
+    theta_d, a joint-limit rest included. A slow approach to theta_d is
+    never mistaken for a rest elsewhere, however slow.
     """
 
-    def __init__(self, tolerance, settle_window, rest_velocity):
+    def __init__(self, tolerance, settle_window, rest_velocity, effort_tolerance=1e-6):
         self.tolerance = tolerance
         self.settle_window = settle_window
         self.rest_velocity = rest_velocity
+        self.effort_tolerance = effort_tolerance
         self.state = WAITING
         self.analysis = None
         self.prediction = None
@@ -79,7 +95,7 @@ class ConvergenceTracker:
         self.theta = math.nan
         self.omega = math.nan
         self._geometry = None
-        self._inertia = None
+        self._dynamics = None
         self._stale = False
         self._reset_run()
 
@@ -100,11 +116,11 @@ class ConvergenceTracker:
     def error(self):
         return self.theta - self.theta_d
 
-    def command(self, analysis, geometry, inertia):
+    def command(self, analysis, geometry, dynamics):
         """Take a new command: theta_d with the analysis of the tensions now applied."""
         self.analysis = analysis
         self._geometry = geometry
-        self._inertia = inertia
+        self._dynamics = dynamics
         self.prediction = None
         self._reset_run()
 
@@ -126,28 +142,25 @@ class ConvergenceTracker:
         if self.analysis is None:
             return self.state
         if self._start is None:
-            if effort is not None and not self._applied(theta, effort):
+            if effort is not None and math.isfinite(effort) and not self._applied(theta, effort):
                 return self.state  # the rig has not taken the command yet
             self._start = t
-            self.prediction = predict(self.analysis, self._geometry, theta, omega,
-                                      self._inertia)
-            basin = self.analysis.basin
-            self._started_in_basin = basin is not None and basin[0] <= theta <= basin[1]
+            self.prediction = predict(self.analysis, self._geometry, self._dynamics, theta,
+                                      omega)
+            self._started_in_basin = (self.analysis.basin is not None
+                                      and in_basin(self.analysis, self._dynamics, theta))
             self.state = CONVERGING
-        if self.state == DIVERGED:
-            return self.state
         self._track_band(t, theta)
-        self._track_rest(t, theta, omega)
-        basin = self.analysis.basin
-        if self._started_in_basin and self.prediction.converges and not (
-                basin[0] <= theta <= basin[1]):
+        if self.state != CONVERGED:
+            self._track_rest(t, theta, omega)
+        if (self._started_in_basin and self.prediction.converges
+                and not in_basin(self.analysis, self._dynamics, theta)):
             self.state = DIVERGED
         return self.state
 
     def _applied(self, theta, effort):
         expected = float(joint_torque(self._geometry, theta, self.analysis.tensions))
-        scale = sum(abs(f) for f in self.analysis.tensions) * self._geometry.L0
-        return abs(effort - expected) <= 1e-9 * scale
+        return abs(effort - expected) <= self.effort_tolerance
 
     def _track_band(self, t, theta):
         if abs(theta - self.theta_d) < self.tolerance:
@@ -163,10 +176,16 @@ class ConvergenceTracker:
                 self.state = CONVERGING  # knocked out of the band: watch again
                 self.settling_time = math.nan
 
+    def _nearest_equilibrium(self, theta):
+        return min(self.analysis.equilibria, key=lambda e: abs(e.theta - theta), default=None)
+
     def _track_rest(self, t, theta, omega):
-        distance = abs(theta - self.theta_d)
-        far = distance >= max(10.0 * self.tolerance, _ELSEWHERE_MIN_DISTANCE)
-        if abs(omega) < self.rest_velocity and far:
+        nearest = self._nearest_equilibrium(theta)
+        elsewhere = (nearest is not None
+                     and abs(nearest.theta - self.theta_d) > self.tolerance
+                     and abs(nearest.theta - theta) < max(10.0 * self.tolerance,
+                                                          _NEAR_EQUILIBRIUM))
+        if abs(omega) < self.rest_velocity and elsewhere:
             if self._rest_entry is None:
                 self._rest_entry = t
             if t - self._rest_entry >= self.settle_window:
@@ -186,12 +205,13 @@ class ConvergenceTracker:
         return True
 
     def resting_place(self):
-        """Describe where a diverged run rests: a joint limit, an equilibrium, or nowhere known."""
+        """Describe where the link is: at theta_d, a joint limit, another equilibrium."""
         if self.analysis is None or math.isnan(self.theta):
             return 'unknown'
-        nearest = min(self.analysis.equilibria, key=lambda e: abs(e.theta - self.theta),
-                      default=None)
-        if nearest is not None and abs(nearest.theta - self.theta) < max(
-                10.0 * self.tolerance, _ELSEWHERE_MIN_DISTANCE):
-            return 'joint_limit' if nearest.kind == 'joint_limit' else 'equilibrium'
-        return 'elsewhere'
+        nearest = self._nearest_equilibrium(self.theta)
+        if nearest is None or abs(nearest.theta - self.theta) >= max(10.0 * self.tolerance,
+                                                                     _NEAR_EQUILIBRIUM):
+            return 'elsewhere'
+        if abs(nearest.theta - self.theta_d) <= self.tolerance:
+            return 'theta_d'
+        return 'joint_limit' if nearest.kind == 'joint_limit' else 'equilibrium'

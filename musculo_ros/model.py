@@ -163,9 +163,10 @@ def internal_force(geometry, theta_d, muscle1_tension):
     """
     jac = geometry.moment_arms(theta_d)
     dq1, dq2 = jac[..., 0], jac[..., 1]
+    tension1 = np.broadcast_to(np.asarray(muscle1_tension, dtype=float), dq1.shape)
     with np.errstate(divide='ignore', invalid='ignore'):
-        k = np.asarray(muscle1_tension, dtype=float) / dq2
-    return np.stack([k * dq2, -k * dq1], axis=-1)
+        # k dq2 written as F1 itself, so that F1 == muscle1_tension exactly.
+        return np.stack([tension1, -tension1 * dq1 / dq2], axis=-1)
 
 
 def joint_torque(geometry, theta, tensions):

@@ -29,11 +29,11 @@ _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMET
               list: ParameterType.PARAMETER_DOUBLE_ARRAY}
 
 
-def descriptor(spec):
+def descriptor(spec, read_only=False):
     """Return the ParameterDescriptor of a :class:`musculo_ros.config.ParamSpec`."""
     unit = '' if spec.unit == '-' else f' [{spec.unit}]'
     result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
-                                 description=f'{spec.description}{unit}')
+                                 description=f'{spec.description}{unit}', read_only=read_only)
     if spec.kind is float and spec.minimum is not None:
         result.floating_point_range = [FloatingPointRange(
             from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]
@@ -41,17 +41,21 @@ def descriptor(spec):
     return result
 
 
-def declare_parameters(node, specs):
+def declare_parameters(node, specs, live=()):
     """
     Declare ``specs`` on ``node`` and return their values as ``{name: value}``.
 
-    An override of the wrong type or out of range raises
+    Only the names in ``live`` may be set at run time; the others are
+    read-only, so that ``ros2 param set`` cannot pretend to change what the
+    node only reads at start-up (or what every node must agree on). An
+    override of the wrong type or out of range raises
     :class:`InvalidParameter` naming it.
     """
     values = {}
     for spec in specs:
         try:
-            parameter = node.declare_parameter(spec.name, spec.default, descriptor(spec))
+            parameter = node.declare_parameter(spec.name, spec.default,
+                                               descriptor(spec, spec.name not in live))
         except InvalidParameterTypeException as error:
             found = re.search(r"to '(.*)' of type '(\w+)'", str(error))
             got = f', got {found.group(1)!r} ({found.group(2)})' if found else ''
@@ -71,9 +75,9 @@ def declare_parameters(node, specs):
     return values
 
 
-def declare_rig(node, specs=()):
+def declare_rig(node, specs=(), live=()):
     """Declare the rig parameters and ``specs``; return ``(RigConfig, {name: value})``."""
-    values = declare_parameters(node, RIG_PARAMETERS + tuple(specs))
+    values = declare_parameters(node, RIG_PARAMETERS + tuple(specs), live)
     return config_from_parameters(values), values
 
 

@@ -267,6 +267,8 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
     stable: the penalty stiffness 1/epsilon dominates).
     """
     tensions = np.asarray(tensions, dtype=float)
+    if not np.any(tensions):
+        return []  # a limp rig: every angle is at rest, none is an equilibrium of note
 
     def slope(theta):
         return float(potential_slope(geometry, theta, tensions))

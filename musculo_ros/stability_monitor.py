@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from musculo_ros.config import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
 from musculo_ros.convergence import (CONVERGED, ConvergenceTracker, CONVERGING, DIVERGED,
                                      STALE, WAITING)
+from musculo_ros.model import potential_slope
 from musculo_ros.node_support import declare_rig, run
 from musculo_ros.stability import analyse
 from musculo_ros.topics import check_setpoint, LATCHED, seconds, WARN_THROTTLE
@@ -33,6 +34,8 @@ HARDWARE_ID = 'musculo_ros_rig'
 _JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_name')
 # Tensions closer than this (relative) to the last analysed ones are the same command.
 _SAME_COMMAND = 1e-9
+# Tensions balance at theta_d when |P'(theta_d)| is below this share of |F| |J|.
+_BALANCED = 1e-6
 
 
 def summary_line(analysis):
@@ -59,7 +62,7 @@ class StabilityMonitor(Node):
         self._joint_name = values['joint_name']
         self._stale_timeout = values['stale_timeout']
         self._tracker = ConvergenceTracker(values['tolerance'], values['settle_window'],
-                                           values['rest_velocity'])
+                                           values['rest_velocity'], values['effort_tolerance'])
         self._theta_d = None
         self._tensions = None
         self._analysed = None
@@ -96,6 +99,10 @@ class StabilityMonitor(Node):
     def _maybe_analyse(self):
         if self._theta_d is None or self._tensions is None:
             return
+        if not self._balanced():
+            # A target without its tensions yet (or tensions mid-ramp): no command
+            # to judge until the tensions balance at theta_d.
+            return
         if self._analysed is not None:
             theta_d, tensions = self._analysed
             if theta_d == self._theta_d and np.allclose(
@@ -104,15 +111,24 @@ class StabilityMonitor(Node):
         self._analysed = (self._theta_d, self._tensions.copy())
         analysis = analyse(self._config, theta_d=self._theta_d, tensions=self._tensions,
                            with_stable_set=False)
-        self._tracker.command(analysis, self._config.geometry, self._config.dynamics.inertia)
+        self._tracker.command(analysis, self._config.geometry, self._config.dynamics)
         self.get_logger().info(summary_line(analysis))
+
+    def _balanced(self):
+        geometry = self._config.geometry
+        if not np.any(self._tensions):
+            return False
+        scale = float(np.sum(self._tensions) * np.max(np.abs(geometry.moment_arms(
+            self._theta_d))))
+        slope = float(potential_slope(geometry, self._theta_d, self._tensions))
+        return abs(slope) <= _BALANCED * scale
 
     def _on_joint_state(self, message):
         try:
             index = list(message.name).index(self._joint_name)
             theta = float(message.position[index])
             omega = float(message.velocity[index])
-            effort = float(message.effort[index]) if message.effort else None
+            effort = float(message.effort[index]) if len(message.effort) > index else None
         except (ValueError, IndexError):
             self.get_logger().warning(
                 f'dropped a joint state: name, position or velocity lack joint '

@@ -72,7 +72,7 @@ def test_example1_alphas(paper_config):
 def test_experiment_stable_case_tension_matches_table(paper_config):
     config = paper_config('paper_rig_stable')
     forces = internal_force(config.geometry, math.pi / 12, 7.84)
-    assert forces[0] == pytest.approx(7.84, rel=1e-12)
+    assert forces[0] == 7.84  # exactly: muscle1_tension fixes k
     assert forces[1] == pytest.approx(7.05, rel=5e-3)  # table:exppara
 
 

@@ -11,7 +11,8 @@ import signal
 
 from conftest import PAPER_CASES
 from musculo_ros.closed_loop import NodeProcess, Observer, ros_arguments, run_case
-from musculo_ros.model import internal_force
+from musculo_ros.config import default_parameters
+from musculo_ros.model import internal_force, RigGeometry
 from musculo_ros.topics import setpoint_message
 import numpy as np
 import pytest
@@ -119,7 +120,7 @@ def test_live_theta_d_change_and_refusal(observer, processes):
     assert spin(observer, lambda: converged_at(observer, 0.5))
     before = list(observer.setpoint)
     # Outside the joint range, and a target whose F2 would exceed max_tension (15 N).
-    for bad, reason in ((2.0, 'theta_d: must lie in the joint range'),
+    for bad, reason in ((2.0, 'theta_d: must lie inside the joint range'),
                         (-1.0, 'exceeds control.max_tension')):
         result = _set_parameter(observer, 'commander', 'theta_d', bad)
         assert not result.successful
@@ -129,6 +130,30 @@ def test_live_theta_d_change_and_refusal(observer, processes):
     assert observer.setpoint == before
     assert observer.theta_d == 0.5
     assert abs(observer.theta - 0.5) < 1e-3
+
+
+def test_start_up_only_parameters_are_read_only(observer, processes):
+    processes('sim_rig')
+    processes('commander')
+    result = _set_parameter(observer, 'sim_rig', 'real_time_factor', 5.0)
+    assert not result.successful and 'read-only' in result.reason
+    result = _set_parameter(observer, 'commander', 'geometry.d1', 0.2)
+    assert not result.successful and 'read-only' in result.reason
+
+
+def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processes):
+    processes('sim_rig', real_time_factor=2.0, publish_clock=True, rate=100.0)
+    assert spin(observer, lambda: observer.clock is not None and observer.clock > 2.0,
+                DISCOVERY)
+    processes('commander', use_sim_time=True, ramp_time=2.0)
+    assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
+    first = list(observer.setpoint)
+    assert spin(observer, lambda: observer.setpoint[1] > first[1] + 1e-9, DISCOVERY)
+    full = internal_force(RigGeometry(**{k.split('.')[1]: v for k, v in
+                                         default_parameters().items()
+                                         if k.startswith('geometry.')}), THETA_D, 7.84)
+    assert first[0] < 7.84 and first[1] < full[1]
+    assert spin(observer, lambda: np.allclose(observer.setpoint, full, rtol=1e-12), RUN)
 
 
 def test_monitor_reports_stale_and_recovers(observer, processes):
@@ -200,7 +225,7 @@ def test_clean_shutdown_on_signals(observer, processes, name, sig):
 
 
 @pytest.mark.parametrize('name,arguments,message', [
-    ('commander', {'theta_d': 2.0}, 'theta_d: must lie in the joint range'),
+    ('commander', {'theta_d': 2.0}, 'theta_d: must lie inside the joint range'),
     ('commander', {'theta_d': 5.0}, 'theta_d: '),
     ('commander', {'control__max_tension': 7.5}, 'control.max_tension'),
     ('sim_rig', {'rate': 'fast'}, "rate: must be of type double (write 1.0, not 1), got 'fast'"),

@@ -8,7 +8,7 @@ from musculo_ros.config import Control, Dynamics, RigConfig
 from musculo_ros.dynamics import PenalisedRig
 from musculo_ros.errors import InvalidParameter
 from musculo_ros.model import internal_force, potential_slope, RigGeometry, SEGMENTS, stiffness
-from musculo_ros.stability import (analyse, check_theorem, exact_stable_set,
+from musculo_ros.stability import (analyse, check_theorem, equilibria, exact_stable_set,
                                    lemma_interval, linearise, resolve_theta0, theorem_interval,
                                    theta0_bound)
 import numpy as np
@@ -49,6 +49,11 @@ def test_unstable_cases(paper_config, case):
     lower = min(result.equilibria, key=lambda e: e.theta)
     assert lower.kind == 'joint_limit' and lower.stable
     assert lower.theta < paper_config(case).dynamics.theta_min
+
+
+def test_a_limp_rig_has_no_equilibria(paper_config):
+    config = paper_config('paper_rig_stable')
+    assert equilibria(config.geometry, [0.0, 0.0], -1.0, 1.0, 1e-3) == []
 
 
 def test_theta0_outside_theta01_is_refused(paper_config):

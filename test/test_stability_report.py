@@ -78,7 +78,7 @@ BAD_FILES = [
     ('theta0: 0.0 ', 'theta0: 0.9 ', 'analysis.theta0: must lie in'),
     ('theta0: 0.0 ', 'theta0: 0.7853981633974483 ', 'analysis.theta0: theta01'),
     ('viscosity: 0.1 ', 'viscosity: 0.0 ', 'dynamics.viscosity: must be positive'),
-    ('theta_d: 0.2617993877991494', 'theta_d: 2.0', 'theta_d: must lie in the joint range'),
+    ('theta_d: 0.2617993877991494', 'theta_d: 2.0', 'theta_d: must lie inside the joint range'),
 ]
 
 
