@@ -10,7 +10,8 @@ output, so what a simulator publishes does not depend on its publish rate
 or on timer jitter. The right-hand side is only continuous (not smooth)
 where the link touches a joint limit, and jumps where the tensions change:
 the integrator restarts exactly at every such instant so that no step
-straddles one.
+straddles one (a crossing is looked for at a few dense-output samples of
+each step: a graze of under about 1e-7 rad can go unseen, costing ~1e-8 rad).
 """
 
 import math
