@@ -8,11 +8,11 @@ several repetitions, in wall-clock time, on this machine.
 """
 
 import os
-import platform
 import subprocess
 import sys
 import time
 
+from machine import machine
 from musculo_ros.closed_loop import executable_path
 from musculo_ros.config import config_from_parameters
 from musculo_ros.model import internal_force, stiffness
@@ -28,18 +28,6 @@ def best_of(repeats, function):
         function()
         timings.append(time.perf_counter() - start)
     return min(timings)
-
-
-def machine():
-    """Return a one-line description of this machine."""
-    model = 'unknown CPU'
-    try:
-        with open('/proc/cpuinfo') as cpuinfo:
-            model = next(line.split(':', 1)[1].strip() for line in cpuinfo
-                         if line.startswith('model name'))
-    except (OSError, StopIteration):
-        pass
-    return f'{os.cpu_count()} cores, {model}, Python {platform.python_version()}'
 
 
 def main():

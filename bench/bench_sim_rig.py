@@ -17,10 +17,10 @@ sample's angle, not merely from the previous sample's effort.
 
 import argparse
 import os
-import platform
 import sys
 import time
 
+from machine import machine
 from musculo_ros.closed_loop import NodeProcess, ros_arguments
 from musculo_ros.config import config_from_parameters
 from musculo_ros.model import potential_slope
@@ -87,19 +87,6 @@ def cpu_seconds(pid):
     with open(f'/proc/{pid}/stat') as stat:
         fields = stat.read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def machine():
-    """Return a one-line description of this machine."""
-    model = 'unknown CPU'
-    try:
-        with open('/proc/cpuinfo') as cpuinfo:
-            model = next(line.split(':', 1)[1].strip() for line in cpuinfo
-                         if line.startswith('model name'))
-    except (OSError, StopIteration):
-        pass
-    return (f'nproc {len(os.sched_getaffinity(0))}, {model}, '
-            f'Python {platform.python_version()}')
 
 
 def spread(values, scale):
