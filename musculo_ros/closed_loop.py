@@ -149,17 +149,22 @@ def run_case(observer, params_file, real_time_factor=10.0, rate=100.0, timeout=6
     ``timeout`` wall seconds pass), then stops the three processes with
     SIGINT, as ``ros2 launch`` does.
     """
+    observer.reset()
+    start = time.monotonic()
     processes = [
         NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
                                              real_time_factor=real_time_factor, rate=rate),
                     log_dir),
-        NodeProcess('commander', ros_arguments(params_file, use_sim_time=True), log_dir),
         NodeProcess('stability_monitor', ros_arguments(params_file, use_sim_time=True),
                     log_dir),
     ]
-    observer.reset()
-    start = time.monotonic()
     try:
+        # The commander comes last, once the monitor watches the limp rig: the
+        # monitor then sees the step input arrive and times the settling from it.
+        observer.spin_until(lambda: observer.status is not None
+                            and observer.status['theta'] != 'nan', timeout)
+        processes.append(NodeProcess('commander', ros_arguments(params_file, use_sim_time=True),
+                                     log_dir))
         finished = observer.spin_until(
             lambda: observer.state() in ('converged', 'diverged'), timeout)
     finally:

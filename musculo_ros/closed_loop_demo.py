@@ -71,7 +71,8 @@ def format_result(name, result):
     lines = [f'{name}:']
     if state == 'converged':
         outcome = (f'converged to theta_d = {float(result["theta_d"]):.6f} rad after '
-                   f'{float(result["settling_time"]):.3f} s (simulated)')
+                   f'{float(result["settling_time"]):.3f} s (simulated, from the '
+                   f'{result.get("settling_from", "?")})')
     else:
         outcome = f'{state}, ending at theta = {float(result.get("theta", "nan")):+.6f} rad' \
             + (f' ({result["resting_place"]})' if result.get('resting_place', 'none') != 'none'

@@ -8,6 +8,7 @@ in, how long it took to settle, and whether that is consistent with the
 prediction of :mod:`musculo_ros.stability`.
 """
 
+import collections
 from dataclasses import dataclass
 import math
 
@@ -22,6 +23,8 @@ STALE = 'stale'
 # A link at rest within this distance of an equilibrium other than theta_d
 # (rad, at least; or ten tolerances) has settled there.
 _NEAR_EQUILIBRIUM = 1e-2
+# Joint states kept to replay when a command is heard after the rig took it.
+_RECENT_SAMPLES = 500
 
 
 @dataclass
@@ -97,6 +100,7 @@ class ConvergenceTracker:
         self._geometry = None
         self._dynamics = None
         self._stale = False
+        self._recent = collections.deque(maxlen=_RECENT_SAMPLES)
         self._reset_run()
 
     def _reset_run(self):
@@ -105,6 +109,8 @@ class ConvergenceTracker:
         self._band_entry = None
         self._rest_entry = None
         self._started_in_basin = False
+        self._seen_before_applied = False
+        self.start_witnessed = False
         self.settling_time = math.nan
         self.state = STALE if self._stale else WAITING
 
@@ -117,12 +123,24 @@ class ConvergenceTracker:
         return self.theta - self.theta_d
 
     def command(self, analysis, geometry, dynamics):
-        """Take a new command: theta_d with the analysis of the tensions now applied."""
+        """
+        Take a new command: theta_d with the analysis of the tensions now applied.
+
+        The rig may have taken the command a few samples before the monitor
+        did (both hear the same setpoint): the recent samples are replayed
+        from the last one that still showed other tensions.
+        """
         self.analysis = analysis
         self._geometry = geometry
         self._dynamics = dynamics
         self.prediction = None
         self._reset_run()
+        recent = list(self._recent)
+        before = [k for k, (_, theta, _, effort) in enumerate(recent)
+                  if effort is not None and math.isfinite(effort)
+                  and not self._applied(theta, effort)]
+        for sample in recent[before[-1]:] if before else recent[-1:]:
+            self._process(*sample)
 
     def mark_stale(self):
         """No joint state for too long."""
@@ -137,14 +155,23 @@ class ConvergenceTracker:
             self._reset_run()
         if self._last_time is not None and t < self._last_time:
             self._reset_run()  # the clock went back: the simulation restarted
+            self._recent.clear()
+        self._recent.append((t, theta, omega, effort))
+        return self._process(t, theta, omega, effort)
+
+    def _process(self, t, theta, omega, effort):
         self.theta, self.omega = theta, omega
         self._last_time = t
         if self.analysis is None:
             return self.state
         if self._start is None:
             if effort is not None and math.isfinite(effort) and not self._applied(theta, effort):
+                self._seen_before_applied = True
                 return self.state  # the rig has not taken the command yet
             self._start = t
+            # Seen from before it took effect, the settling time counts from the
+            # command; joining a run already loaded, only from the first sample.
+            self.start_witnessed = self._seen_before_applied
             self.prediction = predict(self.analysis, self._geometry, self._dynamics, theta,
                                       omega)
             self._started_in_basin = (self.analysis.basin is not None

@@ -36,6 +36,8 @@ _JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_na
 _SAME_COMMAND = 1e-9
 # Tensions balance at theta_d when |P'(theta_d)| is below this share of |F| |J|.
 _BALANCED = 1e-6
+# Wall seconds of unbalanced commands before the monitor warns.
+_UNBALANCED_PATIENCE = 2.0
 
 
 def summary_line(analysis):
@@ -66,6 +68,7 @@ class StabilityMonitor(Node):
         self._theta_d = None
         self._tensions = None
         self._analysed = None
+        self._unbalanced_since = None  # steady-clock seconds
         self._last_joint_state = None  # steady-clock seconds
         self._diagnostics = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, 50)
@@ -101,8 +104,17 @@ class StabilityMonitor(Node):
             return
         if not self._balanced():
             # A target without its tensions yet (or tensions mid-ramp): no command
-            # to judge until the tensions balance at theta_d.
+            # to judge until the tensions balance at theta_d. Lasting, it is a
+            # misconfiguration worth a word (nodes on different parameter files).
+            now = time.monotonic()
+            self._unbalanced_since = self._unbalanced_since or now
+            if now - self._unbalanced_since > _UNBALANCED_PATIENCE:
+                self.get_logger().warning(
+                    f'tensions ({self._tensions[0]:.4f}, {self._tensions[1]:.4f}) N do not '
+                    f'balance at theta_d = {self._theta_d:.6f} rad for this geometry: are all '
+                    'nodes on the same parameter file?', throttle_duration_sec=10.0)
             return
+        self._unbalanced_since = None
         if self._analysed is not None:
             theta_d, tensions = self._analysed
             if theta_d == self._theta_d and np.allclose(
@@ -182,6 +194,7 @@ class StabilityMonitor(Node):
             'exact_verdict': 'unknown' if analysis is None else analysis.exact_verdict,
             'stiffness': _text(None if analysis is None else analysis.stiffness),
             'settling_time': _text(tracker.settling_time),
+            'settling_from': ('command' if tracker.start_witnessed else 'first joint state'),
             'consistent': _text(tracker.consistent),
             'prediction': ('none' if tracker.prediction is None
                            else tracker.prediction.reason),

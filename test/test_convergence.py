@@ -141,3 +141,27 @@ def test_effort_of_an_old_command_does_not_start_the_clock(paper_config):
     forces = internal_force(config.geometry, config.theta_d, 7.84)
     effort = float(joint_torque(config.geometry, 0.1, forces))
     assert tracker.update(0.01, 0.1, 0.0, effort=effort) == 'converging'
+
+
+def test_a_command_heard_late_is_timed_from_when_the_rig_took_it(paper_config):
+    config = paper_config('paper_sim_stable')
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    for k in range(200):  # limp, then loaded at t = 1 s; the monitor hears it at 1.1 s
+        t = k / 100
+        if k == 100:
+            rig.set_tensions(forces, at_time=t)
+        if k == 110:
+            tracker.command(analyse(config, with_stable_set=False), config.geometry,
+                            config.dynamics)
+        theta, omega = rig.advance(t)
+        tracker.update(t, theta, omega, rig.torque())
+    assert tracker.start_witnessed
+    for k in range(200, 1000):
+        theta, omega = rig.advance(k / 100)
+        tracker.update(k / 100, theta, omega, rig.torque())
+    assert tracker.state == 'converged'
+    reference = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    simulate(config, reference, 10.0, rate=100.0, command_at=1.0)
+    assert tracker.settling_time == pytest.approx(reference.settling_time, abs=1e-9)

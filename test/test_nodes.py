@@ -81,8 +81,10 @@ def test_stable_paper_case_converges(observer, config_dir, tmp_path):
     assert result['consistent'] == 'true'
     assert result['exact_verdict'] == 'asymptotically_stable'
     assert result['exit_codes'] == [0, 0, 0]
-    # The settling time of the linearisation's slow mode, from pi/18 to 1e-3 rad.
-    assert 4.0 < float(result['settling_time']) < 6.0
+    # The settling time of the linearisation's slow mode, from pi/18 to 1e-3 rad
+    # (4.87 s), timed from the step input the monitor saw arrive.
+    assert result['settling_from'] == 'command'
+    assert 4.5 < float(result['settling_time']) < 5.2
 
 
 def test_unstable_paper_case_ends_on_the_lower_limit(observer, config_dir, tmp_path):
@@ -154,6 +156,13 @@ def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processe
                                          if k.startswith('geometry.')}), THETA_D, 7.84)
     assert first[0] < 7.84 and first[1] < full[1]
     assert spin(observer, lambda: np.allclose(observer.setpoint, full, rtol=1e-12), RUN)
+
+
+def test_monitor_warns_when_nodes_disagree_on_the_rig(observer, processes, config_dir):
+    processes('commander', config_dir / 'paper_sim_unstable.yaml')
+    monitor = processes('stability_monitor')  # the default rig: another geometry
+    assert spin(observer, lambda: 'same parameter file' in monitor.output(), RUN)
+    assert observer.state() in (None, 'waiting')
 
 
 def test_monitor_reports_stale_and_recovers(observer, processes):
