@@ -34,17 +34,18 @@ class Ramp:
     """
     Linear blend from one setpoint to the next over ``duration`` seconds (0: a step).
 
-    The blend starts at the first ``at(t)``: under ``use_sim_time`` the
-    clock reads zero until the first /clock message arrives.
+    The blend starts one ``lead`` before the first ``at(t)`` (under
+    ``use_sim_time`` the clock reads zero until the first /clock message),
+    so that a ramp up from a limp rig never publishes a zero tension.
     """
 
-    def __init__(self, start, target, duration):
+    def __init__(self, start, target, duration, lead=0.0):
         self.start, self.target = np.asarray(start, float), np.asarray(target, float)
-        self.t_start, self.duration = None, duration
+        self.t_start, self.duration, self.lead = None, duration, lead
 
     def at(self, t):
         if self.t_start is None:
-            self.t_start = t
+            self.t_start = t - self.lead
         if self.duration <= 0.0:
             return self.target
         share = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
@@ -65,7 +66,8 @@ class Commander(Node):
         self._setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
         self._theta_d = self.create_publisher(Float64, 'theta_d', LATCHED)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
-        self._ramp = Ramp(np.zeros(2), tensions, self._ramp_time)
+        self._ramp = Ramp(np.zeros(2), tensions, self._ramp_time,
+                          lead=1.0 / values['publish_rate'])
         self._publish_target(config.theta_d, tensions)
         self._timer = self.create_timer(1.0 / values['publish_rate'], self._publish_setpoint)
         self.add_on_set_parameters_callback(self._on_set_parameters)
