@@ -91,10 +91,8 @@ class ConvergenceTracker:
         self.settle_window = settle_window
         self.rest_velocity = rest_velocity
         self.effort_tolerance = effort_tolerance
-        self.state = WAITING
         self.analysis = None
         self.prediction = None
-        self.settling_time = math.nan
         self.theta = math.nan
         self.omega = math.nan
         self._geometry = None
