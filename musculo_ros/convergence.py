@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import math
 
 from musculo_ros.model import joint_torque, potential
+import numpy as np
 
 WAITING = 'waiting'
 CONVERGING = 'converging'
@@ -23,8 +24,10 @@ STALE = 'stale'
 # A link at rest within this distance of an equilibrium other than theta_d
 # (rad, at least; or ten tolerances) has settled there.
 _NEAR_EQUILIBRIUM = 1e-2
-# Joint states kept to replay when a command is heard after the rig took it.
-_RECENT_SAMPLES = 500
+# Joint states kept to replay when a command is heard after the rig took it
+# (5 s of a 1 kHz rig: DDS may deliver the setpoint to the monitor that late
+# on a loaded machine).
+_RECENT_SAMPLES = 5000
 
 
 @dataclass
@@ -134,10 +137,14 @@ class ConvergenceTracker:
         self.prediction = None
         self._reset_run()
         recent = list(self._recent)
-        before = [k for k, (_, theta, _, effort) in enumerate(recent)
-                  if effort is not None and math.isfinite(effort)
-                  and not self._applied(theta, effort)]
-        for sample in recent[before[-1]:] if before else recent[-1:]:
+        if not recent:
+            return
+        theta = np.array([sample[1] for sample in recent])
+        effort = np.array([np.nan if sample[3] is None else sample[3] for sample in recent])
+        expected = joint_torque(geometry, theta, analysis.tensions)
+        # NaN efforts (no effort reported) compare False: they are never "before".
+        before = np.flatnonzero(np.abs(effort - expected) > self.effort_tolerance)
+        for sample in recent[before[-1]:] if len(before) else recent[-1:]:
             self._process(*sample)
 
     def mark_stale(self):
