@@ -41,6 +41,8 @@ report: build
 
 bench: build
 	$(IN_INSTALL) python bench/bench_model.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} python bench/bench_sim_rig.py
 
 clean:
 	rm -rf build install log

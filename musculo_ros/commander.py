@@ -61,12 +61,11 @@ class Commander(Node):
         super().__init__('commander')
         self._specs = RIG_PARAMETERS + COMMANDER_PARAMETERS
         config, values = declare_rig(self, COMMANDER_PARAMETERS, LIVE_PARAMETERS)
-        self._ramp_time = values['ramp_time']
         tensions = self._plan(config)
         self._setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
         self._theta_d = self.create_publisher(Float64, 'theta_d', LATCHED)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
-        self._ramp = Ramp(np.zeros(2), tensions, self._ramp_time,
+        self._ramp = Ramp(np.zeros(2), tensions, values['ramp_time'],
                           lead=1.0 / values['publish_rate'])
         self._publish_target(config.theta_d, tensions)
         self._timer = self.create_timer(1.0 / values['publish_rate'], self._publish_setpoint)
@@ -97,8 +96,7 @@ class Commander(Node):
         except InvalidParameter as error:
             self.get_logger().warning(f'refused: {error}')
             return SetParametersResult(successful=False, reason=str(error))
-        self._ramp_time = values['ramp_time']
-        self._ramp = Ramp(self._ramp.at(self._now()), tensions, self._ramp_time)
+        self._ramp = Ramp(self._ramp.at(self._now()), tensions, values['ramp_time'])
         if any(p.name == 'publish_rate' for p in parameters):
             self._timer.timer_period_ns = int(1e9 / values['publish_rate'])
         # The new setpoint goes out at once, and before the target it belongs to.

@@ -37,6 +37,8 @@ from std_msgs.msg import Float64MultiArray
 
 # Most samples one tick may publish to catch up; beyond, the run skips ahead.
 MAX_BURST = 100
+# Shortest timer period (s of wall time).
+MIN_TICK = 1e-3
 
 
 class SimRig(Node):
@@ -55,13 +57,15 @@ class SimRig(Node):
         # Stamps: simulated time itself when we are the clock, else wall time.
         self._epoch = 0.0 if values['publish_clock'] else time.time()
         self._wall_start = time.monotonic()
-        self._joint_states = self.create_publisher(JointState, 'joint_states', 10)
+        # Deep enough for a burst of samples owed by a late tick.
+        self._joint_states = self.create_publisher(JointState, 'joint_states', MAX_BURST)
         self._clock = (self.create_publisher(ClockMessage, 'clock', 10)
                        if values['publish_clock'] else None)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
         self._rate = values['rate']
         self._next_sample = 0
-        self.create_timer(1.0 / (self._rate * self._rtf), self._tick,
+        # At most a 1 kHz wake-up: faster sample rates are published in bursts.
+        self.create_timer(max(1.0 / (self._rate * self._rtf), MIN_TICK), self._tick,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '

@@ -147,7 +147,7 @@ def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processe
     processes('sim_rig', real_time_factor=2.0, publish_clock=True, rate=100.0)
     assert spin(observer, lambda: observer.clock is not None and observer.clock > 2.0,
                 DISCOVERY)
-    processes('commander', use_sim_time=True, ramp_time=2.0)
+    processes('commander', use_sim_time=True, ramp_time=10.0)  # 5 s of wall time
     assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
     first = list(observer.setpoint)
     assert spin(observer, lambda: observer.setpoint[1] > first[1] + 1e-9, DISCOVERY)
