@@ -147,6 +147,10 @@ class ConvergenceTracker:
         for sample in recent[before[-1]:] if len(before) else recent[-1:]:
             self._process(*sample)
 
+    def rescale(self, analysis):
+        """Take the same command with its tensions scaled (a ramp): the run goes on."""
+        self.analysis = analysis
+
     def mark_stale(self):
         """No joint state for too long."""
         self._stale = True

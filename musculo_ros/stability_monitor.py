@@ -115,14 +115,22 @@ class StabilityMonitor(Node):
                     'nodes on the same parameter file?', throttle_duration_sec=10.0)
             return
         self._unbalanced_since = None
+        rescaled = False
         if self._analysed is not None:
             theta_d, tensions = self._analysed
             if theta_d == self._theta_d and np.allclose(
                     tensions, self._tensions, rtol=_SAME_COMMAND, atol=0.0):
                 return
+            # The same direction, scaled (a ramp of the commander): the same run.
+            rescaled = theta_d == self._theta_d and np.allclose(
+                tensions / np.sum(tensions), self._tensions / np.sum(self._tensions),
+                rtol=_SAME_COMMAND, atol=0.0)
         self._analysed = (self._theta_d, self._tensions.copy())
         analysis = analyse(self._config, theta_d=self._theta_d, tensions=self._tensions,
                            with_stable_set=False)
+        if rescaled:
+            self._tracker.rescale(analysis)
+            return
         self._tracker.command(analysis, self._config.geometry, self._config.dynamics)
         self.get_logger().info(summary_line(analysis))
 

@@ -250,3 +250,16 @@ def test_bad_parameters_end_the_node_with_one_line(processes, name, arguments, m
     assert message in output
     assert 'Traceback' not in output
     assert len(output.strip().splitlines()) == 1, output
+
+
+def test_a_ramped_command_is_one_run(observer, processes):
+    processes('sim_rig', real_time_factor=5.0, publish_clock=True, rate=200.0)
+    monitor = processes('stability_monitor', use_sim_time=True)
+    assert spin(observer, lambda: observer.status is not None
+                and observer.status['theta'] != 'nan', DISCOVERY)
+    processes('commander', use_sim_time=True, ramp_time=1.0)
+    assert spin(observer, lambda: converged_at(observer, THETA_D))
+    assert observer.status['consistent'] == 'true'
+    assert observer.status['settling_from'] == 'command'
+    # One analysis for the whole ramp (50 setpoints of one direction), not one each.
+    assert monitor.output().count('theta_d = ') == 1
