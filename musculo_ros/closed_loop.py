@@ -9,6 +9,7 @@ ament index in ``lib/musculo_ros``) and observe them over DDS with an
 it starts processes and listens to topics.
 """
 
+import gc
 import os
 import pathlib
 import signal
@@ -89,8 +90,11 @@ class Observer(Node):
         self.create_subscription(ClockMessage, 'clock', self._on_clock, 10)
 
     def destroy_node(self):
-        self._executor.remove_node(self)
+        # Executor first, then its wait-set generator collected, then the node:
+        # a wait set finalised after the entities it watched can crash rclpy.
         self._executor.shutdown()
+        self._executor = None
+        gc.collect()
         return super().destroy_node()
 
     def reset(self):
