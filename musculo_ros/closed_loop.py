@@ -49,6 +49,7 @@ class NodeProcess:
 
     def __init__(self, name, arguments=(), log_dir=None):
         self.name = name
+        self.hung = False
         log_dir = pathlib.Path(log_dir or os.environ.get('TMPDIR', '/tmp'))
         self.log_path = log_dir / f'{name}-{os.getpid()}-{time.monotonic_ns()}.log'
         self._log = open(self.log_path, 'w')
@@ -57,12 +58,23 @@ class NodeProcess:
                                         stdin=subprocess.DEVNULL)
 
     def stop(self, sig=signal.SIGINT, timeout=10.0):
-        """Send ``sig`` and wait; return the exit status (killed after ``timeout``)."""
+        """
+        Send ``sig`` and wait; return the exit status.
+
+        A node still running after ``timeout`` is asked for a dump of its
+        threads' stacks (SIGUSR1, into its log) and then killed.
+        """
         if self.process.poll() is None:
             self.process.send_signal(sig)
             try:
                 self.process.wait(timeout)
             except subprocess.TimeoutExpired:
+                self.hung = True
+                self.process.send_signal(signal.SIGUSR1)
+                try:
+                    self.process.wait(1.0)
+                except subprocess.TimeoutExpired:
+                    pass
                 self.process.kill()
                 self.process.wait()
         self._log.close()

@@ -11,8 +11,11 @@ down cleanly; a bad parameter ends the process with one line and exit
 status 2.
 """
 
+import faulthandler
 import re
+import signal
 import sys
+import threading
 
 from musculo_ros.config import check_value, config_from_parameters, RIG_PARAMETERS
 from musculo_ros.errors import InvalidParameter
@@ -20,8 +23,11 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, Paramete
 import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
+# Longest a stop request waits for the spin loop (s).
+_STOP_POLL = 0.1
 _TYPE_NAMES = {float: 'double (write 1.0, not 1)', bool: 'bool', str: 'string', int: 'integer',
                list: 'double array (write [1.0, 2.0])'}
 _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
@@ -90,28 +96,40 @@ def updated_values(node, specs, parameters):
 
 def run(node_class, args=None):
     """
-    Run one node the way ros2/demos do; the ``main`` of every executable.
+    Run one node; the ``main`` of every executable.
 
-    Returns the process exit status: 0 after a clean shutdown, 2 when the
-    node refused its parameters.
+    As ros2/demos do, but with SIGINT and SIGTERM handled here rather than by
+    rclpy: a signal only asks the spin loop to stop, and the node is torn
+    down between callbacks. (rclpy's own handler shuts the context down at
+    once, from the middle of whatever the executor is doing; under load that
+    surfaced as stray exceptions in a subscription's take.) Returns the
+    process exit status: 0 after a clean shutdown, 2 when the node refused
+    its parameters.
     """
-    rclpy.init(args=args)
+    stop = threading.Event()
+
+    def request_stop(_signum, _frame):
+        stop.set()
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    # `kill -USR1 <pid>` prints every thread's stack: for a node that will not stop.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = node_class()
     except InvalidParameter as error:
         print(f'{node_class.executable}: error: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=_STOP_POLL)
+    except ExternalShutdownException:
         pass
-    except Exception:
-        # A signal can shut the context down while the executor builds its wait
-        # set; rclpy then raises RCLError rather than ExternalShutdownException.
-        if rclpy.ok(context=node.context):
-            raise
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
