@@ -18,7 +18,7 @@ import time
 
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
-from musculo_ros.topics import LATCHED, seconds
+from musculo_ros.topics import JOINT_STATE_DEPTH, LATCHED, seconds
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
@@ -96,7 +96,8 @@ class Observer(Node):
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
         self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 10)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, 50)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                 JOINT_STATE_DEPTH)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
         self.create_subscription(Float64, 'theta_d', self._on_theta_d, LATCHED)
         self.create_subscription(ClockMessage, 'clock', self._on_clock, 10)

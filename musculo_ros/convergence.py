@@ -28,6 +28,10 @@ _NEAR_EQUILIBRIUM = 1e-2
 # (5 s of a 1 kHz rig: DDS may deliver the setpoint to the monitor that late
 # on a loaded machine).
 _RECENT_SAMPLES = 5000
+# The sample period is the median interval of this many recent samples; a step
+# is witnessed when no more than _GAP periods separate its two sides.
+_PERIOD_SAMPLES = 21
+_GAP = 2.0
 
 
 @dataclass
@@ -82,7 +86,10 @@ class ConvergenceTracker:
     seconds; the settling time runs from the first joint state that
     shows the command applied (its effort equals -<J(theta), F> of the
     commanded F within ``effort_tolerance``; any state, where the rig
-    reports no effort) to the entry into that band. ``diverged``: the
+    reports no effort) to the entry into that band; ``settling_from``
+    says whether that first state came right after one showing the old
+    tensions (``command``), or after samples were lost, or began the
+    stream. ``diverged``: the
     link left the basin it started in, or came to rest (|omega| <
     rest_velocity for ``settle_window``) at an equilibrium other than
     theta_d, a joint-limit rest included. A slow approach to theta_d is
@@ -111,7 +118,9 @@ class ConvergenceTracker:
         self._rest_entry = None
         self._started_in_basin = False
         self._seen_before_applied = False
+        self._last_before = None
         self.start_witnessed = False
+        self.settling_from = 'first joint state'
         self.settling_time = math.nan
         self.state = STALE if self._stale else WAITING
 
@@ -176,11 +185,18 @@ class ConvergenceTracker:
         if self._start is None:
             if effort is not None and math.isfinite(effort) and not self._applied(theta, effort):
                 self._seen_before_applied = True
+                self._last_before = t
                 return self.state  # the rig has not taken the command yet
             self._start = t
             # Seen from before it took effect, the settling time counts from the
             # command; joining a run already loaded, only from the first sample.
-            self.start_witnessed = self._seen_before_applied
+            # Samples lost at the step (a stalled sender or receiver) hide when
+            # it came: then too the time counts only from the first sample.
+            self.start_witnessed = (self._seen_before_applied
+                                    and t - self._last_before <= _GAP * self._sample_period())
+            self.settling_from = ('command' if self.start_witnessed
+                                  else 'first joint state after lost samples'
+                                  if self._seen_before_applied else 'first joint state')
             self.prediction = predict(self.analysis, self._geometry, self._dynamics, theta,
                                       omega)
             self._started_in_basin = (self.analysis.basin is not None
@@ -193,6 +209,12 @@ class ConvergenceTracker:
                 and not in_basin(self.analysis, self._dynamics, theta)):
             self.state = DIVERGED
         return self.state
+
+    def _sample_period(self):
+        times = [sample[0] for sample in self._recent]
+        intervals = np.diff(times[-_PERIOD_SAMPLES:])
+        intervals = intervals[intervals > 0.0]
+        return float(np.median(intervals)) if len(intervals) else math.inf
 
     def _applied(self, theta, effort):
         expected = float(joint_torque(self._geometry, theta, self.analysis.tensions))

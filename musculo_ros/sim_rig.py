@@ -27,7 +27,7 @@ import time
 from musculo_ros.config import SIM_RIG_PARAMETERS
 from musculo_ros.dynamics import PenalisedRig
 from musculo_ros.node_support import declare_rig, run
-from musculo_ros.topics import check_setpoint, stamp, WARN_THROTTLE
+from musculo_ros.topics import check_setpoint, JOINT_STATE_DEPTH, stamp, WARN_THROTTLE
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMessage
@@ -35,8 +35,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 
-# Most samples one tick may publish to catch up; beyond, the run skips ahead.
-MAX_BURST = 100
+# Most samples one tick may publish to catch up after a stall; beyond, the run
+# skips ahead. As many as the publisher keeps, so that none is lost to a
+# receiver that stalled with us.
+MAX_BURST = JOINT_STATE_DEPTH
 # Shortest timer period (s of wall time).
 MIN_TICK = 1e-3
 
@@ -57,8 +59,8 @@ class SimRig(Node):
         # Stamps: simulated time itself when we are the clock, else wall time.
         self._epoch = 0.0 if values['publish_clock'] else time.time()
         self._wall_start = time.monotonic()
-        # Deep enough for a burst of samples owed by a late tick.
-        self._joint_states = self.create_publisher(JointState, 'joint_states', MAX_BURST)
+        self._joint_states = self.create_publisher(JointState, 'joint_states',
+                                                   JOINT_STATE_DEPTH)
         self._clock = (self.create_publisher(ClockMessage, 'clock', 10)
                        if values['publish_clock'] else None)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)

@@ -22,7 +22,8 @@ from musculo_ros.convergence import (CONVERGED, ConvergenceTracker, CONVERGING, 
 from musculo_ros.model import potential_slope
 from musculo_ros.node_support import declare_rig, run
 from musculo_ros.stability import analyse
-from musculo_ros.topics import check_setpoint, LATCHED, seconds, WARN_THROTTLE
+from musculo_ros.topics import (check_setpoint, JOINT_STATE_DEPTH, LATCHED, seconds,
+                                WARN_THROTTLE)
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -71,7 +72,8 @@ class StabilityMonitor(Node):
         self._unbalanced_since = None  # steady-clock seconds
         self._last_joint_state = None  # steady-clock seconds
         self._diagnostics = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, 50)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                 JOINT_STATE_DEPTH)
         self.create_subscription(Float64MultiArray, 'tension_setpoints', self._on_setpoint, 10)
         self.create_subscription(Float64, 'theta_d', self._on_theta_d, LATCHED)
         # Steady clock: staleness and diagnostics must go on when /clock stops.
@@ -202,7 +204,7 @@ class StabilityMonitor(Node):
             'exact_verdict': 'unknown' if analysis is None else analysis.exact_verdict,
             'stiffness': _text(None if analysis is None else analysis.stiffness),
             'settling_time': _text(tracker.settling_time),
-            'settling_from': ('command' if tracker.start_witnessed else 'first joint state'),
+            'settling_from': tracker.settling_from,
             'consistent': _text(tracker.consistent),
             'prediction': ('none' if tracker.prediction is None
                            else tracker.prediction.reason),

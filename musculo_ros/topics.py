@@ -15,6 +15,11 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 
+# Joint states are kept this deep, sender and receiver: the monitor times a
+# step from the first sample that shows it, and a node busy analysing a new
+# command must find every sample that arrived meanwhile (1 s at 1 kHz).
+JOINT_STATE_DEPTH = 1000
+
 # At most one warning about dropped messages per this many seconds.
 WARN_THROTTLE = 1.0
 

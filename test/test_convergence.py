@@ -158,6 +158,7 @@ def test_a_command_heard_late_is_timed_from_when_the_rig_took_it(paper_config):
         theta, omega = rig.advance(t)
         tracker.update(t, theta, omega, rig.torque())
     assert tracker.start_witnessed
+    assert tracker.settling_from == 'command'
     for k in range(200, 1000):
         theta, omega = rig.advance(k / 100)
         tracker.update(k / 100, theta, omega, rig.torque())
@@ -165,3 +166,26 @@ def test_a_command_heard_late_is_timed_from_when_the_rig_took_it(paper_config):
     reference = ConvergenceTracker(1e-3, 0.5, 1e-3)
     simulate(config, reference, 10.0, rate=100.0, command_at=1.0)
     assert tracker.settling_time == pytest.approx(reference.settling_time, abs=1e-9)
+
+
+@pytest.mark.parametrize('lost', [0, 1, 2, 40])
+def test_samples_lost_at_the_step_hide_when_it_came(paper_config, lost):
+    # A receiver stalled while the rig took the command loses the first samples
+    # that show it: the step came somewhere in the gap, so the settling time can
+    # only count from the first sample seen. One lost sample is within the gap
+    # allowed (two periods); two are not.
+    config = paper_config('paper_sim_stable')
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    tracker.command(analyse(config, with_stable_set=False), config.geometry, config.dynamics)
+    for k in range(200):
+        t = k / 100
+        if k == 100:
+            rig.set_tensions(forces, at_time=t)
+        theta, omega = rig.advance(t)
+        if not 100 <= k < 100 + lost:
+            tracker.update(t, theta, omega, rig.torque())
+    assert tracker.start_witnessed == (lost <= 1)
+    assert tracker.settling_from == ('command' if lost <= 1
+                                     else 'first joint state after lost samples')
