@@ -87,6 +87,28 @@ def test_stable_paper_case_converges(observer, config_dir, tmp_path):
     assert 4.5 < float(result['settling_time']) < 5.2
 
 
+def test_a_monitor_stalled_at_the_step_still_times_it_from_the_command(observer, processes,
+                                                                        config_dir):
+    # Stopped for half a second (500 samples) just as the commander starts, the
+    # monitor finds every joint state queued when it resumes, the first loaded
+    # ones included: the settling time is the 4.87 s of the slow mode, not less.
+    params = config_dir / 'paper_sim_stable.yaml'
+    processes('sim_rig', params, publish_clock=True, real_time_factor=5.0, rate=200.0)
+    monitor = processes('stability_monitor', params, use_sim_time=True)
+    assert spin(observer, lambda: observer.status is not None
+                and observer.status['theta'] != 'nan', DISCOVERY)
+    processes('commander', params, use_sim_time=True)
+    assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
+    monitor.process.send_signal(signal.SIGSTOP)
+    try:
+        observer.spin_until(lambda: False, 0.5)
+    finally:
+        monitor.process.send_signal(signal.SIGCONT)
+    assert spin(observer, lambda: observer.state() == 'converged')
+    assert observer.status['settling_from'] == 'command'
+    assert 4.5 < float(observer.status['settling_time']) < 5.2
+
+
 def test_unstable_paper_case_ends_on_the_lower_limit(observer, config_dir, tmp_path):
     result = run_case(observer, config_dir / 'paper_sim_unstable.yaml', real_time_factor=10.0,
                       rate=100.0, timeout=RUN, log_dir=tmp_path)
