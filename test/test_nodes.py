@@ -87,8 +87,7 @@ def test_stable_paper_case_converges(observer, config_dir, tmp_path):
     assert 4.5 < float(result['settling_time']) < 5.2
 
 
-def test_a_monitor_stalled_at_the_step_still_times_it_from_the_command(observer, processes,
-                                                                        config_dir):
+def test_a_monitor_stalled_at_the_step_times_it_from_the_command(observer, processes, config_dir):
     # Stopped for half a second (500 samples) just as the commander starts, the
     # monitor finds every joint state queued when it resumes, the first loaded
     # ones included: the settling time is the 4.87 s of the slow mode, not less.
