@@ -12,7 +12,7 @@ SOURCES := $(shell find musculo_ros config launch resource -type f -not -name '*
 # Run inside the install tree, as `source install/setup.bash` does for a ROS user.
 IN_INSTALL := source $(BIN)/activate && source install/setup.bash &&
 
-.PHONY: venv build test demo report bench clean
+.PHONY: venv build test demo report bench soak clean
 
 venv: $(STAMP)
 
@@ -43,6 +43,11 @@ bench: build
 	$(IN_INSTALL) python bench/bench_model.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} python bench/bench_sim_rig.py
+
+# Not part of `make test`: the demo and the DDS tests many times, alone and beside
+# a CPU hog, into log/soak-<date>/ (settings: see the header of scripts/soak.sh).
+soak: build
+	$(IN_INSTALL) bash scripts/soak.sh
 
 clean:
 	rm -rf build install log

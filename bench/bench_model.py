@@ -13,10 +13,10 @@ import sys
 import time
 
 from machine import machine
-from musculo_ros.closed_loop import executable_path
-from musculo_ros.config import config_from_parameters
-from musculo_ros.model import internal_force, stiffness
-from musculo_ros.stability import analyse
+from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.model import internal_force, stiffness
+from musculo_ros.core.stability import analyse
+from musculo_ros.tools.closed_loop import executable_path
 import numpy as np
 
 

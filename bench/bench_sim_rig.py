@@ -21,10 +21,10 @@ import sys
 import time
 
 from machine import machine
-from musculo_ros.closed_loop import NodeProcess, ros_arguments
-from musculo_ros.config import config_from_parameters
-from musculo_ros.model import potential_slope
-from musculo_ros.topics import setpoint_message
+from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.model import potential_slope
+from musculo_ros.nodes.topics import setpoint_message
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor

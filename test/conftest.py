@@ -27,7 +27,7 @@ def config_dir():
 
 @pytest.fixture(scope='session')
 def paper_config(config_dir):
-    from musculo_ros.config import config_from_file
+    from musculo_ros.core.config import config_from_file
 
     def load(case):
         return config_from_file(str(config_dir / f'{case}.yaml'))
@@ -41,3 +41,81 @@ def executable(name):
     assert path.is_file(), f'{path} is not installed'
     assert os.access(path, os.X_OK), f'{path} is not executable'
     return str(path)
+
+
+# --- in-process node tests ------------------------------------------------------
+# Where DDS between processes is not what is tested, a node runs in the test's
+# own process, in a context of its own, spun with a probe node that publishes
+# to it and listens to it. Waits have deadlines; nothing sleeps.
+
+DEADLINE = 20.0  # wall seconds: generous, a loaded CI machine is slow
+
+
+class InProcess:
+    """A context, an executor, and helpers to spin nodes in the test process."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, node_class, **parameters):
+        """Create ``node_class`` here with ``parameters`` (``a__b`` for ``a.b``) overridden."""
+        from rclpy.parameter import Parameter
+        overrides = [Parameter(name.replace('__', '.'), value=value)
+                     for name, value in parameters.items()]
+        return self.add(node_class(context=self.context, parameter_overrides=overrides))
+
+    def probe(self, name='probe'):
+        """Return a bare node to publish and subscribe with."""
+        from rclpy.node import Node
+        return self.add(Node(name, context=self.context))
+
+    def spin_until(self, predicate, timeout=DEADLINE):
+        """Spin until ``predicate()`` holds or ``timeout`` wall seconds pass; return it."""
+        import time
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+            if predicate():
+                return True
+        return bool(predicate())
+
+    def close(self):
+        import gc
+        import rclpy
+        self.executor.shutdown()
+        gc.collect()
+        for node in self.nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def in_process():
+    harness = InProcess()
+    yield harness
+    harness.close()
+
+
+class Inbox:
+    """Keeps the messages a subscription receives."""
+
+    def __init__(self, node, message_type, topic, qos):
+        self.messages = []
+        node.create_subscription(message_type, topic, self.messages.append, qos)
+
+    @property
+    def last(self):
+        return self.messages[-1] if self.messages else None
+
+    def __len__(self):
+        return len(self.messages)

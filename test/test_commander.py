@@ -1,24 +1,83 @@
-"""The commander's setpoint schedule, without ROS."""
+"""``commander`` in process: its setpoints, and what may be set at run time."""
 
-from musculo_ros.commander import Ramp
+from conftest import Inbox
+from musculo_ros.core.model import internal_force
+from musculo_ros.nodes import topics
+from musculo_ros.nodes.commander import Commander
 import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, Float64MultiArray
 
 
-def test_a_step_is_the_target_at_once():
-    ramp = Ramp([0.0, 0.0], [7.84, 7.03], 0.0)
-    assert np.array_equal(ramp.at(5.0), [7.84, 7.03])
+@pytest.fixture
+def commander(in_process):
+    node = in_process.node(Commander, publish_rate=100.0)
+    probe = in_process.probe()
+    node.setpoints = Inbox(probe, Float64MultiArray, topics.TENSION_SETPOINTS,
+                           topics.SETPOINTS_QOS)
+    node.targets = Inbox(probe, Float64, topics.THETA_D, topics.THETA_D_QOS)
+    assert in_process.spin_until(lambda: len(node.setpoints) > 0 and len(node.targets) > 0)
+    return node
 
 
-def test_ramp_up_from_limp_never_publishes_zero():
-    ramp = Ramp([0.0, 0.0], [7.84, 7.03], 2.0, lead=0.02)
-    first = ramp.at(10.0)  # the clock may start anywhere
-    assert np.all(first > 0.0)
-    assert np.allclose(first, np.array([7.84, 7.03]) * 0.01)
-    assert np.allclose(ramp.at(11.0 - 0.02), np.array([7.84, 7.03]) * 0.5)
-    assert np.array_equal(ramp.at(13.0), [7.84, 7.03])
+def _last(inbox):
+    return np.array(topics.parse_setpoint(inbox.last))
 
 
-def test_replanning_blends_between_two_balanced_setpoints():
-    ramp = Ramp([7.84, 7.03], [7.84, 6.0], 1.0)
-    ramp.at(0.0)
-    assert np.allclose(ramp.at(0.5), [7.84, 6.515])
+def test_publishes_v_theta_d_and_the_latched_target(commander, paper_config):
+    config = paper_config('paper_rig_stable')
+    assert np.allclose(_last(commander.setpoints),
+                       internal_force(config.geometry, config.theta_d, 7.84), rtol=1e-12)
+    assert topics.parse_theta_d(commander.targets.last) == config.theta_d
+
+
+def test_muscle1_tension_set_live_rescales_the_setpoint(in_process, commander, paper_config):
+    config = paper_config('paper_rig_stable')
+    result = commander.set_parameters([Parameter('control.muscle1_tension', value=5.0)])[0]
+    assert result.successful, result.reason
+    expected = internal_force(config.geometry, config.theta_d, 5.0)
+    assert in_process.spin_until(lambda: np.allclose(_last(commander.setpoints), expected,
+                                                     rtol=1e-12))
+
+
+def test_over_limit_tension_is_refused_and_the_setpoint_stays(in_process, commander):
+    before = _last(commander.setpoints)
+    result = commander.set_parameters([Parameter('control.max_tension', value=7.9)])[0]
+    assert result.successful  # 7.9 N still covers (7.84, 7.03) N
+    result = commander.set_parameters([Parameter('theta_d', value=-0.9)])[0]
+    assert not result.successful
+    assert 'exceeds control.max_tension' in result.reason
+    count = len(commander.setpoints)
+    assert in_process.spin_until(lambda: len(commander.setpoints) > count + 5)
+    assert np.array_equal(_last(commander.setpoints), before)
+
+
+def test_publish_rate_set_live_changes_the_timer(commander):
+    result = commander.set_parameters([Parameter('publish_rate', value=20.0)])[0]
+    assert result.successful, result.reason
+    assert commander._timer.timer_period_ns == 50_000_000
+
+
+def test_ramp_time_set_live_blends_to_the_next_target(in_process, commander, paper_config):
+    config = paper_config('paper_rig_stable')
+    start = _last(commander.setpoints)
+    result = commander.set_parameters([Parameter('ramp_time', value=30.0),
+                                       Parameter('theta_d', value=0.4)])[0]
+    assert result.successful, result.reason
+    target = internal_force(config.geometry, 0.4, 7.84)
+    count = len(commander.setpoints)
+    assert in_process.spin_until(lambda: len(commander.setpoints) > count + 3)
+    # Over 30 s, the setpoints seen so far lie between the two targets: F1 is
+    # the same for both (control.muscle1_tension), F2 has gone a little way.
+    assert target[1] != pytest.approx(start[1])
+    for message in commander.setpoints.messages[count:]:
+        now = np.array(topics.parse_setpoint(message))
+        assert now[0] == pytest.approx(7.84, rel=1e-12)
+        assert 0.0 <= (now[1] - start[1]) / (target[1] - start[1]) < 0.5
+    assert topics.parse_theta_d(commander.targets.last) == 0.4
+
+
+def test_read_only_parameters_refuse_a_live_change(commander):
+    result = commander.set_parameters([Parameter('geometry.d1', value=0.2)])[0]
+    assert not result.successful and 'read-only' in result.reason

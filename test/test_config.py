@@ -3,9 +3,9 @@
 import math
 
 from conftest import PAPER_CASES
-from musculo_ros.config import (config_from_file, config_from_parameters, default_parameters,
-                                load_parameter_file, RIG_PARAMETERS)
-from musculo_ros.errors import InvalidParameter
+from musculo_ros.core.config import (config_from_file, config_from_parameters,
+                                     default_parameters, load_parameter_file, RIG_PARAMETERS)
+from musculo_ros.core.errors import InvalidParameter
 import pytest
 
 

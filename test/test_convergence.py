@@ -2,11 +2,14 @@
 
 import math
 
-from musculo_ros.config import config_from_parameters
-from musculo_ros.convergence import ConvergenceTracker
-from musculo_ros.dynamics import PenalisedRig
-from musculo_ros.model import internal_force, joint_torque
-from musculo_ros.stability import analyse
+from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.convergence import (
+    ConvergenceStateMachine, ConvergenceTracker, JointSample, Onset, OnsetDetector,
+    RestingPlace, RunState, SettlingFrom)
+from musculo_ros.core.dynamics import PenalisedRig
+from musculo_ros.core.model import internal_force, joint_torque
+from musculo_ros.core.stability import analyse
+import numpy as np
 import pytest
 
 
@@ -189,3 +192,280 @@ def test_samples_lost_at_the_step_hide_when_it_came(paper_config, lost):
     assert tracker.start_witnessed == (lost <= 1)
     assert tracker.settling_from == ('command' if lost <= 1
                                      else 'first joint state after lost samples')
+
+
+# --- the split: OnsetDetector, ConvergenceStateMachine, run numbering ----------------
+
+# A period exactly representable in binary: stamps k * PERIOD and their
+# differences are exact, so "two periods" is exactly two periods.
+PERIOD = 1.0 / 64.0
+
+
+def loaded_stream(config, old, new, switch_at, count, theta=None):
+    """Joint states k = 0..count-1 at a fixed angle away from theta_d; tensions new from k."""
+    theta = config.theta_d - 0.1 if theta is None else theta
+    samples = []
+    for k in range(count):
+        tensions = new if k >= switch_at else old
+        samples.append(JointSample(k * PERIOD, theta, 0.0,
+                                   float(joint_torque(config.geometry, theta, tensions))))
+    return samples
+
+
+def detector_for(config, tolerance=1e-6):
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    detector = OnsetDetector(tolerance)
+    detector.arm(config.geometry, forces)
+    return detector, forces
+
+
+def feed(detector, samples):
+    onsets = []
+    for sample in samples:
+        detector.record(sample)
+        onset = detector.observe(sample)
+        if onset is not None:
+            onsets.append(onset)
+    return onsets
+
+
+def test_the_onset_is_the_first_sample_showing_the_new_tensions(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config)
+    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 60)
+    assert abs(samples[29].effort - samples[30].effort) > 1e-3  # the step shows in the effort
+    onsets = feed(detector, samples)
+    assert onsets == [Onset(samples[30], SettlingFrom.COMMAND)]  # found once, not again
+    assert detector.onset.witnessed
+    assert detector.onset.settling_from is SettlingFrom.COMMAND
+
+
+def test_the_step_from_other_tensions_shows_too(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config)
+    old = internal_force(config.geometry, config.theta_d + 0.1, 7.84)
+    onsets = feed(detector, loaded_stream(config, old, forces, 25, 40))
+    assert [(o.sample.t, o.settling_from) for o in onsets] == [(25 * PERIOD,
+                                                               SettlingFrom.COMMAND)]
+
+
+@pytest.mark.parametrize('lost, origin', [(0, SettlingFrom.COMMAND), (1, SettlingFrom.COMMAND),
+                                          (2, SettlingFrom.AFTER_LOSS),
+                                          (10, SettlingFrom.AFTER_LOSS)])
+def test_more_than_two_periods_at_the_step_are_lost_samples(paper_config, lost, origin):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config)
+    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 80)
+    kept = samples[:30] + samples[30 + lost:]
+    onsets = feed(detector, kept)
+    assert onsets == [Onset(samples[30 + lost], origin)]
+    assert onsets[0].witnessed == (origin is SettlingFrom.COMMAND)
+
+
+def test_a_stream_that_begins_loaded_is_timed_from_its_first_sample(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config)
+    samples = loaded_stream(config, forces, forces, 0, 10)
+    assert feed(detector, samples) == [Onset(samples[0], SettlingFrom.FIRST_SAMPLE)]
+    assert not detector.onset.witnessed
+
+
+def test_a_rig_without_effort_shows_every_command_at_once(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, _ = detector_for(config)
+    samples = [JointSample(k * PERIOD, 0.1, 0.0) for k in range(5)]
+    assert feed(detector, samples) == [Onset(samples[0], SettlingFrom.FIRST_SAMPLE)]
+
+
+def test_an_effort_within_tolerance_shows_the_command(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config, tolerance=1e-3)
+    theta = config.theta_d - 0.1
+    expected = float(joint_torque(config.geometry, theta, forces))
+    samples = [JointSample(0.0, theta, 0.0, expected + 2e-3),
+               JointSample(PERIOD, theta, 0.0, expected - 1.5e-3),
+               JointSample(2 * PERIOD, theta, 0.0, expected + 0.9e-3)]
+    assert feed(detector, samples) == [Onset(samples[2], SettlingFrom.COMMAND)]
+
+
+def test_nothing_is_an_onset_before_the_detector_is_armed(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector = OnsetDetector(1e-6)
+    assert feed(detector, loaded_stream(config, [0.0, 0.0], [7.84, 7.0], 2, 5)) == []
+
+
+def test_arming_replays_from_the_last_sample_before_the_command(paper_config):
+    config = paper_config('paper_sim_stable')
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    detector = OnsetDetector(1e-6)
+    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 45)
+    for sample in samples:  # the rig took the command before the monitor heard it
+        detector.record(sample)
+        assert detector.observe(sample) is None
+    replay = detector.arm(config.geometry, forces)
+    assert replay == samples[29:]
+    onsets = [onset for onset in map(detector.observe, replay) if onset is not None]
+    assert onsets == [Onset(samples[30], SettlingFrom.COMMAND)]
+
+
+def test_arming_without_a_sample_before_replays_the_last_one(paper_config):
+    config = paper_config('paper_sim_stable')
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    detector = OnsetDetector(1e-6)
+    assert detector.arm(config.geometry, forces) == []
+    samples = loaded_stream(config, forces, forces, 0, 8)
+    for sample in samples:
+        detector.record(sample)
+    assert detector.arm(config.geometry, forces) == samples[-1:]
+    detector.clear()
+    assert detector.arm(config.geometry, forces) == []
+
+
+def test_rearming_looks_for_the_onset_again(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, forces = detector_for(config)
+    samples = loaded_stream(config, [0.0, 0.0], forces, 3, 10)
+    feed(detector, samples[:5])
+    assert detector.onset.sample == samples[3]
+    detector.rearm()
+    assert detector.onset is None
+    assert feed(detector, samples[5:]) == [Onset(samples[5], SettlingFrom.FIRST_SAMPLE)]
+
+
+def test_the_sample_period_is_the_median_interval(paper_config):
+    detector = OnsetDetector(1e-6)
+    assert detector.sample_period() == math.inf
+    for t in (0.0, 0.25, 0.5, 0.75, 5.0, 5.25, 5.5):
+        detector.record(JointSample(t, 0.0, 0.0))
+    assert detector.sample_period() == 0.25
+
+
+def machine_for(config, onset, tolerance=1e-3, settle_window=0.5):
+    analysis = analyse(config, with_stable_set=False)
+    return ConvergenceStateMachine(tolerance, settle_window, 1e-3, analysis, config.geometry,
+                                   config.dynamics, onset)
+
+
+def test_the_state_machine_settles_from_its_onset(paper_config):
+    config = paper_config('paper_sim_stable')
+    onset = Onset(JointSample(1.0, config.theta0, 0.0), SettlingFrom.COMMAND)
+    machine = machine_for(config, onset)
+    assert machine.prediction.converges
+    assert machine.update(onset.sample) is RunState.CONVERGING
+    # In the band from t = 1.25; converged once it stayed there settle_window.
+    band = config.theta_d + 0.5e-3
+    for t in (1.25, 1.5, 1.625):
+        assert machine.update(JointSample(t, band, 0.0)) is RunState.CONVERGING
+        assert math.isnan(machine.settling_time)
+    assert machine.update(JointSample(1.75, band, 0.0)) is RunState.CONVERGED
+    assert machine.settling_time == 0.25
+    assert machine.consistent
+    assert machine.resting_place(band) is RestingPlace.THETA_D
+    # Knocked out of the band: converging again, settling time unknown.
+    assert machine.update(JointSample(2.0, config.theta_d + 0.01, 0.0)) is RunState.CONVERGING
+    assert math.isnan(machine.settling_time)
+    for t in (2.25, 2.5, 3.0):
+        machine.update(JointSample(t, config.theta_d, 0.0))
+    assert machine.state is RunState.CONVERGED
+    assert machine.settling_time == 2.25 - 1.0
+
+
+def test_the_state_machine_sees_a_rest_at_a_joint_limit(paper_config):
+    config = paper_config('paper_sim_unstable')
+    analysis = analyse(config, with_stable_set=False)
+    limit = [e.theta for e in analysis.equilibria if e.kind == 'joint_limit'][-1]
+    onset = Onset(JointSample(0.0, config.theta0, 0.0), SettlingFrom.FIRST_SAMPLE)
+    machine = machine_for(config, onset)
+    assert machine.prediction.converges is False
+    machine.update(onset.sample)
+    # At rest there from t = 0.25: diverged once it stayed settle_window.
+    for t in (0.25, 0.5, 0.625):
+        assert machine.update(JointSample(t, limit, 0.0)) is RunState.CONVERGING
+    assert machine.update(JointSample(0.75, limit, 0.0)) is RunState.DIVERGED
+    assert machine.resting_place(limit) is RestingPlace.JOINT_LIMIT
+    assert machine.consistent
+
+
+def test_the_state_machine_says_when_a_rest_contradicts_the_prediction(paper_config):
+    # Held at an unstable theta_d (what no free motion does): converged, inconsistent.
+    config = paper_config('paper_sim_unstable')
+    onset = Onset(JointSample(0.0, config.theta_d, 0.0), SettlingFrom.COMMAND)
+    machine = machine_for(config, onset)
+    for t in (0.0, 0.25, 0.5):
+        machine.update(JointSample(t, config.theta_d, 0.0))
+    assert machine.state is RunState.CONVERGED
+    assert not machine.consistent
+
+
+def test_runs_are_numbered(paper_config):
+    config = paper_config('paper_rig_stable')
+    analysis = analyse(config, with_stable_set=False)
+    tracker = ConvergenceTracker(1e-3, 0.2, 1e-3)
+    assert tracker.run == 0
+    tracker.update(0.0, config.theta_d, 0.0)
+    tracker.mark_stale()
+    tracker.update(0.01, config.theta_d, 0.0)  # back, but no command: still no run
+    assert tracker.run == 0
+    tracker.command(analysis, config.geometry, config.dynamics)
+    assert tracker.run == 1
+    for k in range(2, 40):
+        state = tracker.update(k * 0.01, config.theta_d, 0.0)
+        assert state in (RunState.CONVERGING, RunState.CONVERGED)
+    assert tracker.state is RunState.CONVERGED
+    assert tracker.run == 1  # joint states do not start runs
+    tracker.rescale(analyse(config, tensions=0.5 * np.array(analysis.tensions),
+                            with_stable_set=False))
+    assert tracker.run == 1 and tracker.state is RunState.CONVERGED  # a ramp: the same run
+    tracker.command(analyse(config, theta_d=0.3, with_stable_set=False), config.geometry,
+                    config.dynamics)
+    assert tracker.run == 2
+    tracker.update(0.5, 0.3, 0.0)
+    tracker.mark_stale()
+    assert tracker.run == 2 and tracker.state is RunState.STALE
+    tracker.update(0.6, 0.3, 0.0)
+    assert tracker.run == 3 and tracker.state is RunState.CONVERGING
+    tracker.update(0.1, 0.3, 0.0)  # the clock went back: the rig restarted
+    assert tracker.run == 4
+    tracker.update(0.2, 0.3, 0.0)
+    assert tracker.run == 4
+    tracker.mark_stale()
+    tracker.update(0.0, 0.3, 0.0)  # stale, and back with a restarted clock: one new run
+    assert tracker.run == 5
+    assert tracker.state is RunState.CONVERGING
+
+
+def test_states_are_run_state_members(paper_config):
+    config = paper_config('paper_sim_stable')
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    states = simulate(config, tracker, 8.0, rate=50.0, command_at=0.5)
+    assert all(isinstance(state, RunState) for state in states)
+    assert states[0] is RunState.WAITING
+    assert states[-1] is RunState.CONVERGED
+    assert tracker.state is RunState.CONVERGED
+    assert tracker.settling_from is SettlingFrom.COMMAND
+    assert tracker.resting_place() is RestingPlace.THETA_D
+    assert str(RunState.CONVERGED) == 'converged'
+
+
+@pytest.mark.parametrize('case,verdict', [('paper_rig_stable', 'converged'),
+                                          ('paper_rig_unstable', 'diverged')])
+def test_a_ramp_setpoint_the_rig_never_showed_still_starts_the_run(paper_config, case,
+                                                                   verdict):
+    # The monitor hears a 1 % setpoint, then the full one; the rig took both
+    # between two samples and only ever shows the full tensions. Its first
+    # sample is the onset, and the run goes on to its verdict.
+    config = paper_config(case)
+    full = np.array(analyse(config, with_stable_set=False).tensions)
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    tracker.command(analyse(config, tensions=0.01 * full, with_stable_set=False),
+                    config.geometry, config.dynamics)
+    tracker.rescale(analyse(config, tensions=full, with_stable_set=False))
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    tracker.update(0.0, config.theta0, 0.0, 0.0)  # limp
+    rig.set_tensions(full, at_time=0.005)
+    for k in range(1, 1001):
+        theta, omega = rig.advance(k / 100)
+        tracker.update(k / 100, theta, omega, rig.torque())
+    assert tracker.run_started == pytest.approx(0.01)
+    assert tracker.settling_from == 'command'
+    assert tracker.state == verdict and tracker.run == 1

@@ -1,8 +1,8 @@
 """The eq:peq integrator against an independent tight-tolerance reference."""
 
 from conftest import PAPER_CASES
-from musculo_ros.dynamics import PenalisedRig, penalty_torque
-from musculo_ros.model import internal_force, potential_slope
+from musculo_ros.core.dynamics import PenalisedRig, penalty_torque
+from musculo_ros.core.model import internal_force, potential_slope
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp

@@ -3,9 +3,9 @@
 import math
 
 from conftest import PAPER_CASES
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import (commanded_tensions, internal_force, joint_torque, potential,
-                               potential_slope, RigGeometry, stiffness)
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import (commanded_tensions, internal_force, joint_torque,
+                                    potential, potential_slope, RigGeometry, stiffness)
 import numpy as np
 import pytest
 

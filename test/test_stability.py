@@ -4,15 +4,56 @@ import math
 
 from conftest import PAPER_CASES
 from hypothesis import assume, given, HealthCheck, settings, strategies as st
-from musculo_ros.config import Control, Dynamics, RigConfig
-from musculo_ros.dynamics import PenalisedRig
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import internal_force, potential_slope, RigGeometry, SEGMENTS, stiffness
-from musculo_ros.stability import (analyse, check_theorem, equilibria, exact_stable_set,
-                                   lemma_interval, linearise, resolve_theta0, theorem_interval,
-                                   theta0_bound)
+from musculo_ros.core.config import Control, Dynamics, RigConfig
+from musculo_ros.core.dynamics import PenalisedRig
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import (internal_force, potential_slope, RigGeometry, SEGMENTS,
+                                    stiffness)
+from musculo_ros.core.stability import (analyse, check_theorem, equilibria, exact_stable_set,
+                                        lemma_interval, linearise, resolve_theta0,
+                                        theorem_interval, theta0_bound)
 import numpy as np
 import pytest
+
+
+def _segment_derivatives(geometry, theta):
+    """
+    Return q_ij and its first two derivatives in theta, each of shape (..., 4).
+
+    Taken from the first form of fdef, q_ij = |u| with u = (a + b sin(theta/2),
+    c + b cos(theta/2)) and a, b, c written out from eq:defaijbijcij, so that
+    ``f f' = u.u'`` and ``f'^2 + f f'' = u'.u' + u.u''``; nothing of RigGeometry
+    but its eleven lengths (not its coefficients, alphas or closed-form f'').
+    """
+    g = geometry
+    a = np.array([g.L0 - g.b1, g.r1, -(g.L0 - g.b2), -g.r2])
+    b = -np.array([g.l1, g.l1, g.l2, g.l2])
+    c = np.array([g.d1, g.s1, g.d2, g.s2])
+    half = np.asarray(theta, dtype=float)[..., None] / 2.0
+    sin_h, cos_h = np.sin(half), np.cos(half)
+    u = np.stack([a + b * sin_h, c + b * cos_h])
+    du = np.stack([b * cos_h / 2.0, -b * sin_h / 2.0])
+    d2u = np.stack([-b * sin_h / 4.0, -b * cos_h / 4.0])
+    f = np.hypot(u[0], u[1])
+    df = np.sum(u * du, axis=0) / f
+    d2f = (np.sum(du * du, axis=0) + np.sum(u * d2u, axis=0) - df * df) / f
+    return f, df, d2f
+
+
+def _exact_criterion(geometry, theta_d, muscle1_tension):
+    """
+    Return v(theta_d) and P''(theta_d) from _segment_derivatives alone.
+
+    v(theta_d) = k (dq2/dtheta, -dq1/dtheta) with k fixed by v_1 = muscle1_tension
+    (the introduction's internal force); P'' = <d2q/dtheta2, v(theta_d)> (section 4).
+    """
+    _, slopes, curvatures = _segment_derivatives(geometry, theta_d)
+    dq1, dq2 = slopes[..., 0] + slopes[..., 1], slopes[..., 2] + slopes[..., 3]
+    k = muscle1_tension / dq2
+    tensions = np.stack([k * dq2, -k * dq1], axis=-1)
+    curvature = (tensions[..., 0] * (curvatures[..., 0] + curvatures[..., 1])
+                 + tensions[..., 1] * (curvatures[..., 2] + curvatures[..., 3]))
+    return tensions, curvature
 
 
 def test_example1_theorem_interval_ends_at_pi_over_6(paper_config):
@@ -22,6 +63,24 @@ def test_example1_theorem_interval_ends_at_pi_over_6(paper_config):
     assert interval[1] == pytest.approx(math.pi / 6, abs=1e-12)
     assert interval[0] <= 0.0  # the paper's (0, pi/6) lies inside
     assert check_theorem(config.geometry, math.pi / 12).holds
+
+
+def test_example1_theorem_interval_starts_at_minus_pi_over_6(paper_config):
+    # Example 1 has alpha_11 = alpha_12 = pi/4 and alpha_21 = alpha_22 = 3 pi/4, so theta01
+    # bounds theta0 by min(2 (3 pi/4) - pi, pi/4) = pi/4; the default theta0 is 0.999 of it.
+    # Every lower end of Theta_0 and the Theta_ij is -theta0 except that of Theta_12:
+    # there sqrt(a^2 + c^2) = kappa/2 < |b| = kappa, so lem:1 takes gamma_2 = asin(1/2) =
+    # pi/6 and max(-theta0, 2 (gamma_2 - alpha_12)) = max(-theta0, -pi/6) = -pi/6 for
+    # every theta0 in (pi/6, pi/4). Hence the README's (-pi/6, pi/6) (the paper quotes
+    # (0, pi/6), which lies inside).
+    config = paper_config('paper_sim_stable')
+    theta0 = resolve_theta0(config.geometry)
+    assert math.pi / 6 < theta0 < math.pi / 4
+    interval = theorem_interval(config.geometry, theta0)
+    assert interval[0] == pytest.approx(-math.pi / 6, abs=1e-12)
+    # Below pi/6 it is -theta0 that binds instead.
+    lower = theorem_interval(config.geometry, math.pi / 8)[0]
+    assert lower == pytest.approx(-math.pi / 8, abs=1e-12)
 
 
 @pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_rig_stable'])
@@ -90,11 +149,45 @@ def test_stable_set_edges_are_where_the_criterion_flips(paper_config):
     assert exact_stiffness(inner_edge - 1e-9) > 0 > exact_stiffness(inner_edge + 1e-9)
 
 
+# thm:sc guarantees a set on Example 1's geometry (the two stable cases) and none on the
+# unstable ones, where lemma intervals are disjoint: Theta_12 starts at 0.605 and Theta_22
+# ends at -0.605 for the simulation, Theta_11 starts at 0.893 and Theta_21 ends at -0.615
+# for the device (eq:lem41 and eq:lem42 worked by hand with the default theta0).
+GUARANTEES = {'paper_sim_stable': True, 'paper_sim_unstable': False,
+              'paper_rig_stable': True, 'paper_rig_unstable': False}
+
+
 @pytest.mark.parametrize('case', PAPER_CASES)
 def test_theorem_interval_lies_inside_the_exact_stable_set(paper_config, case):
-    result = analyse(paper_config(case))
-    if result.theorem.interval is not None:
-        assert 0 < result.theorem_coverage <= 1
+    config = paper_config(case)
+    geometry, dynamics = config.geometry, config.dynamics
+    result = analyse(config)
+    interval = result.theorem.interval
+    stable_length = sum(hi - lo for lo, hi in result.stable_intervals)
+    assert stable_length > 0  # the exact criterion holds somewhere in every case
+    if not GUARANTEES[case]:
+        # An empty guaranteed set: thm:sc holds at no theta_d and covers none of the exact
+        # stable set (a share of 0, not NaN), which is not empty: the theorem is only silent.
+        assert interval is None
+        assert result.theorem_coverage == 0.0
+        assert not any(check_theorem(geometry, theta, config.analysis_theta0).holds
+                       for theta in np.linspace(-math.pi / 2, math.pi, 61))
+        return
+    assert interval is not None
+    lo, hi = interval
+    # exact_stable_set covers the joint range only: the part of the interval in it lies
+    # in one of its (closed, disjoint) intervals, whose ends are bisected to 1e-12.
+    inner = (max(lo, dynamics.theta_min), min(hi, dynamics.theta_max))
+    assert inner[0] < inner[1]
+    assert any(s_lo - 1e-12 <= inner[0] and inner[1] <= s_hi + 1e-12
+               for s_lo, s_hi in result.stable_intervals)
+    assert result.theorem_coverage == pytest.approx((inner[1] - inner[0]) / stable_length)
+    # The whole open interval, beyond the joint range too, passes the exact criterion,
+    # judged without the package's own f'' or moment arms.
+    thetas = np.linspace(lo, hi, 401)[1:-1]
+    tensions, curvature = _exact_criterion(geometry, thetas, config.control.muscle1_tension)
+    assert np.all(tensions > 0)
+    assert np.all(curvature > 0)
 
 
 # ----------------------------------------------------------------------------
@@ -156,13 +249,27 @@ def test_internal_force_balances_any_geometry(geometry, theta_d):
 
 
 @PROPERTY
-@given(any_geometry, st.floats(-0.7, 2.5))
-def test_theorem_never_guarantees_an_unstable_target(geometry, theta_d):
-    check = check_theorem(geometry, theta_d)
-    if check.holds:
-        forces = internal_force(geometry, theta_d, 7.84)
-        assert np.all(forces > 0)
-        assert stiffness(geometry, theta_d, forces) > 0
+@given(any_geometry, st.floats(-0.7, 2.5), st.floats(0.0, 1.0))
+def test_theorem_never_guarantees_an_unstable_target(geometry, theta_d, where):
+    # check_theorem decides `holds` on the model's own f'' and moment arms, the very numbers
+    # internal_force() and stiffness() are made of: its targets are re-judged here by
+    # _exact_criterion instead. Two targets: theta_d wherever check_theorem says it holds,
+    # and a point of the set thm:sc guarantees (the intersection, from the lemmas' formulas
+    # alone), so that every geometry with a non-empty set puts the theorem itself to test.
+    targets = [theta_d] if check_theorem(geometry, theta_d).holds else []
+    interval = theorem_interval(geometry, resolve_theta0(geometry))
+    if interval is not None:
+        inner = interval[0] + where * (interval[1] - interval[0])
+        if interval[0] + 1e-9 < inner < interval[1] - 1e-9:
+            targets.append(inner)
+    assume(targets)
+    for target in targets:
+        tensions, curvature = _exact_criterion(geometry, target, 7.84)
+        assert np.all(tensions > 0), f'v({target}) = {tensions}'
+        assert curvature > 0, f"P''({target}) = {curvature}"
+        # ... and v(theta_d) is what the package would command.
+        np.testing.assert_allclose(internal_force(geometry, target, 7.84), tensions,
+                                   rtol=1e-9, atol=1e-9)
 
 
 @PROPERTY

@@ -12,7 +12,7 @@ Segment order everywhere is ``(1,1), (1,2), (2,1), (2,2)``: segment
 from dataclasses import dataclass, fields
 import math
 
-from musculo_ros.errors import InvalidParameter
+from musculo_ros.core.errors import InvalidParameter
 import numpy as np
 
 SEGMENTS = ((1, 1), (1, 2), (2, 1), (2, 2))

@@ -14,11 +14,12 @@ refused, and the previous setpoint stays.
 
 import sys
 
-from musculo_ros.config import COMMANDER_PARAMETERS, config_from_parameters, RIG_PARAMETERS
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import commanded_tensions
-from musculo_ros.node_support import declare_rig, run, updated_values
-from musculo_ros.topics import LATCHED, setpoint_message
+from musculo_ros.core.config import COMMANDER_PARAMETERS, config_from_parameters, RIG_PARAMETERS
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.ramp import Ramp
+from musculo_ros.nodes import topics
+from musculo_ros.nodes.node_support import declare_rig, run, updated_values
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -30,40 +31,20 @@ LIVE_PARAMETERS = ('theta_d', 'control.muscle1_tension', 'control.max_tension',
                    'publish_rate', 'ramp_time')
 
 
-class Ramp:
-    """
-    Linear blend from one setpoint to the next over ``duration`` seconds (0: a step).
-
-    The blend starts one ``lead`` before the first ``at(t)`` (under
-    ``use_sim_time`` the clock reads zero until the first /clock message),
-    so that a ramp up from a limp rig never publishes a zero tension.
-    """
-
-    def __init__(self, start, target, duration, lead=0.0):
-        self.start, self.target = np.asarray(start, float), np.asarray(target, float)
-        self.t_start, self.duration, self.lead = None, duration, lead
-
-    def at(self, t):
-        if self.t_start is None:
-            self.t_start = t - self.lead
-        if self.duration <= 0.0:
-            return self.target
-        share = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
-        return (1.0 - share) * self.start + share * self.target
-
-
 class Commander(Node):
     """Computes v(theta_d) and keeps the rig supplied with it."""
 
     executable = 'commander'
 
-    def __init__(self):
-        super().__init__('commander')
+    def __init__(self, **options):
+        # options (context, parameter_overrides, ...) are for in-process tests.
+        super().__init__('commander', **options)
         self._specs = RIG_PARAMETERS + COMMANDER_PARAMETERS
         config, values = declare_rig(self, COMMANDER_PARAMETERS, LIVE_PARAMETERS)
         tensions = self._plan(config)
-        self._setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
-        self._theta_d = self.create_publisher(Float64, 'theta_d', LATCHED)
+        self._setpoints = self.create_publisher(Float64MultiArray, topics.TENSION_SETPOINTS,
+                                                topics.SETPOINTS_QOS)
+        self._theta_d = self.create_publisher(Float64, topics.THETA_D, topics.THETA_D_QOS)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
         self._ramp = Ramp(np.zeros(2), tensions, values['ramp_time'],
                           lead=1.0 / values['publish_rate'])
@@ -80,13 +61,13 @@ class Commander(Node):
                                   config.control.muscle1_tension, config.control.max_tension)
 
     def _publish_target(self, theta_d, tensions):
-        self._theta_d.publish(Float64(data=float(theta_d)))
+        self._theta_d.publish(topics.theta_d_message(theta_d))
         self.get_logger().info(
             f'theta_d = {theta_d:.6f} rad -> v(theta_d) = ({tensions[0]:.4f}, '
             f'{tensions[1]:.4f}) N')
 
     def _publish_setpoint(self):
-        self._setpoints.publish(setpoint_message(self._ramp.at(self._now())))
+        self._setpoints.publish(topics.setpoint_message(self._ramp.at(self._now())))
 
     def _on_set_parameters(self, parameters):
         values = updated_values(self, self._specs, parameters)

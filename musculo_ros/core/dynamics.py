@@ -15,8 +15,9 @@ each step: a graze of under about 1e-7 rad can go unseen, costing ~1e-8 rad).
 """
 
 import math
+import time
 
-from musculo_ros.model import potential_slope
+from musculo_ros.core.model import potential_slope
 import numpy as np
 from scipy.integrate import DOP853
 from scipy.optimize import brentq
@@ -79,12 +80,22 @@ class PenalisedRig:
         self.tensions = np.array(tensions, dtype=float)
         self._restart(self._time, self._state.copy())
 
-    def advance(self, t):
-        """Integrate to time ``t`` and return ``(theta, omega)`` there."""
+    def advance(self, t, deadline=None):
+        """
+        Integrate to time ``t`` and return ``(theta, omega)`` there.
+
+        With a ``deadline`` (a :func:`time.monotonic` instant) the
+        integration stops at the first step that ends after it and returns
+        None, the state staying where it was: a caller that must stay
+        responsive (a node's callback) calls again later to go on. A stiff
+        rig never holds it for longer than one step.
+        """
         if t < self._time:
             raise ValueError(f'time runs forwards: asked for {t} after {self._time}')
         while self._solver.t < t:
             self._step()
+            if deadline is not None and self._solver.t < t and time.monotonic() > deadline:
+                return None
         if t > self._time:
             self._state = self._piece(t)
             self._time = t

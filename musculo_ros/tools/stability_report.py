@@ -13,10 +13,10 @@ import json
 import math
 import sys
 
-from musculo_ros.config import config_from_file
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import SEGMENTS
-from musculo_ros.stability import analyse
+from musculo_ros.core.config import config_from_file
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import SEGMENTS
+from musculo_ros.core.stability import analyse
 import numpy as np
 
 _LEMMA_OF_MUSCLE = {1: 'lem:1', 2: 'lem:2'}

@@ -24,8 +24,8 @@ No ROS here: everything is plain numpy/scipy on a :class:`RigGeometry`.
 from dataclasses import dataclass, field
 import math
 
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import internal_force, potential, potential_slope, SEGMENTS, stiffness
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import internal_force, potential, potential_slope, SEGMENTS, stiffness
 import numpy as np
 from scipy.optimize import brentq
 
@@ -423,7 +423,7 @@ class StabilityAnalysis:
 
 def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
     """
-    Analyse ``theta_d`` of a :class:`musculo_ros.config.RigConfig`.
+    Analyse ``theta_d`` of a :class:`musculo_ros.core.config.RigConfig`.
 
     ``tensions`` defaults to the commanded v(theta_d); pass the tensions
     actually applied to analyse those instead (the monitor does).

@@ -1,42 +1,47 @@
 """
 The thin ROS shell shared by every node: parameters and the main loop.
 
-:func:`declare_parameters` declares the specs of :mod:`musculo_ros.config`
+:func:`declare_parameters` declares the specs of :mod:`musculo_ros.core.config`
 with ``ParameterDescriptor``s (description, unit, range) and
 :func:`rig_config` turns the node's parameters into core objects through
-the one parser, :func:`musculo_ros.config.config_from_parameters`.
+the one parser, :func:`musculo_ros.core.config.config_from_parameters`.
 :func:`run` is the ``main`` of every node, after ros2/demos: init, spin,
 and on Ctrl-C, SIGTERM or an external shutdown destroy the node and shut
-down cleanly; a bad parameter ends the process with one line and exit
-status 2.
+down cleanly (:mod:`musculo_ros.nodes.shutdown` says how a signal is
+taken); a bad parameter, a bad parameter file or an unknown parameter
+name ends the process with one line and exit status 2.
 """
 
-import faulthandler
+import difflib
 import re
-import signal
 import sys
-import threading
 
-from musculo_ros.config import check_value, config_from_parameters, RIG_PARAMETERS
-from musculo_ros.errors import InvalidParameter
+from musculo_ros.core.config import (ALL_PARAMETERS, check_value, config_from_parameters,
+                                     load_parameter_file, RIG_PARAMETERS)
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.nodes import shutdown
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
 # Longest a stop request waits for the spin loop (s).
 _STOP_POLL = 0.1
-_TYPE_NAMES = {float: 'double (write 1.0, not 1)', bool: 'bool', str: 'string', int: 'integer',
+_TYPE_NAMES = {float: 'double', bool: 'bool', str: 'string', int: 'integer',
                list: 'double array (write [1.0, 2.0])'}
 _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
               str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
               list: ParameterType.PARAMETER_DOUBLE_ARRAY}
+# Names every rclpy node knows without declaring them in our specs.
+_ROS_NAMES = ('use_sim_time', 'start_type_description_service')
+_ROS_PREFIXES = ('qos_overrides.',)
 
 
 def descriptor(spec, read_only=False):
-    """Return the ParameterDescriptor of a :class:`musculo_ros.config.ParamSpec`."""
+    """Return the ParameterDescriptor of a :class:`musculo_ros.core.config.ParamSpec`."""
     unit = '' if spec.unit == '-' else f' [{spec.unit}]'
     result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind],
                                  description=f'{spec.description}{unit}', read_only=read_only)
@@ -54,8 +59,8 @@ def declare_parameters(node, specs, live=()):
     Only the names in ``live`` may be set at run time; the others are
     read-only, so that ``ros2 param set`` cannot pretend to change what the
     node only reads at start-up (or what every node must agree on). An
-    override of the wrong type or out of range raises
-    :class:`InvalidParameter` naming it.
+    override of the wrong type or out of range, or of a name no node of the
+    package knows, raises :class:`InvalidParameter` naming it.
     """
     values = {}
     for spec in specs:
@@ -64,9 +69,12 @@ def declare_parameters(node, specs, live=()):
                                                descriptor(spec, spec.name not in live))
         except InvalidParameterTypeException as error:
             found = re.search(r"to '(.*)' of type '(\w+)'", str(error))
-            got = f', got {found.group(1)!r} ({found.group(2)})' if found else ''
+            got = f', got {found.group(1)!r} ({found.group(2).lower()})' if found else ''
+            # The one mistake worth a hint: 1 for a double (YAML and -p read it as an int).
+            hint = (' (write 1.0, not 1)' if spec.kind is float and found
+                    and found.group(2).lower() == 'integer' else '')
             raise InvalidParameter(spec.name, f'must be of type {_TYPE_NAMES[spec.kind]}'
-                                              f'{got}') from None
+                                              f'{got}{hint}') from None
         except InvalidParameterValueException as error:
             found = re.search(r'Invalid parameter value \((.*)\) for parameter', str(error))
             got = f', got {found.group(1)}' if found else ''
@@ -78,6 +86,7 @@ def declare_parameters(node, specs, live=()):
                              else parameter.value)
     for spec in specs:
         check_value(spec, values[spec.name])
+    check_known_parameters(node)
     return values
 
 
@@ -94,37 +103,72 @@ def updated_values(node, specs, parameters):
     return values
 
 
+def check_known_parameters(node):
+    """
+    Raise :class:`InvalidParameter` for an override that no node of the package knows.
+
+    A typo (``-p thetad:=0.3``, ``geometry.LO`` in a file) would otherwise
+    be silently ignored while the node runs with the default. Names of
+    the package's other nodes are fine: one parameter file serves all.
+    """
+    known = {spec.name for spec in ALL_PARAMETERS} | set(_ROS_NAMES)
+    known |= set(node._parameters)
+    for name in sorted(node._parameter_overrides):
+        if name in known or name.startswith(_ROS_PREFIXES):
+            continue
+        close = difflib.get_close_matches(name, sorted(known), n=1)
+        hint = f' (did you mean {close[0]}?)' if close else ''
+        raise InvalidParameter(name, f'unknown parameter: no musculo_ros node has it{hint}')
+
+
+def params_files(argv):
+    """Return the paths given with ``--params-file`` inside ``--ros-args`` of ``argv``."""
+    paths, in_ros_args = [], False
+    for index, word in enumerate(argv):
+        if word == '--ros-args':
+            in_ros_args = True
+        elif word == '--':
+            in_ros_args = False
+        elif in_ros_args and word == '--params-file' and index + 1 < len(argv):
+            paths.append(argv[index + 1])
+    return paths
+
+
 def run(node_class, args=None):
     """
     Run one node; the ``main`` of every executable.
 
-    As ros2/demos do, but with SIGINT and SIGTERM handled here rather than by
-    rclpy: a signal only asks the spin loop to stop, and the node is torn
-    down between callbacks. (rclpy's own handler shuts the context down at
-    once, from the middle of whatever the executor is doing; under load that
-    surfaced as stray exceptions in a subscription's take.) Returns the
-    process exit status: 0 after a clean shutdown, 2 when the node refused
-    its parameters.
+    As ros2/demos do, with SIGINT and SIGTERM taken by
+    :mod:`musculo_ros.nodes.shutdown` rather than by rclpy: a signal only
+    asks the spin loop to stop, and the node is torn down between
+    callbacks. Returns the process exit status: 0 after a clean shutdown,
+    2 when the node refused its parameters or parameter file.
     """
-    stop = threading.Event()
-
-    def request_stop(_signum, _frame):
-        stop.set()
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    # `kill -USR1 <pid>` prints every thread's stack: for a node that will not stop.
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    shutdown.install()
+    argv = sys.argv if args is None else args
+    try:
+        # rcl would fail on a bad file with a traceback naming nothing useful.
+        for path in params_files(argv):
+            load_parameter_file(path)
+        shutdown.ros_started()
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        except _rclpy.RCLError as error:
+            raise InvalidParameter('--ros-args', str(error).strip().replace('\n', ' ')) from None
+    except InvalidParameter as error:
+        print(f'{node_class.executable}: error: {error}', file=sys.stderr)
+        return 2
     try:
         node = node_class()
     except InvalidParameter as error:
         print(f'{node_class.executable}: error: {error}', file=sys.stderr)
         rclpy.try_shutdown()
+        shutdown.finished()
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop.is_set():
+        while not shutdown.requested():
             executor.spin_once(timeout_sec=_STOP_POLL)
     except ExternalShutdownException:
         pass
@@ -132,4 +176,5 @@ def run(node_class, args=None):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+        shutdown.finished()
     return 0

@@ -4,7 +4,7 @@ Parameters: their one definition, the rig defaults, parameter files, RigConfig.
 Every node and tool reads its parameters through this module: the specs
 below are the single source of names, defaults, units, ranges and
 descriptions (the ROS nodes turn them into ``ParameterDescriptor``s in
-:mod:`musculo_ros.node_support`), and :func:`config_from_parameters` is the
+:mod:`musculo_ros.nodes.node_support`), and :func:`config_from_parameters` is the
 single place where flat parameter values become core objects.
 
 With no parameter file every node runs the experiment's stable
@@ -15,9 +15,9 @@ defaults below are those values, and a test keeps the two equal.
 from dataclasses import dataclass
 import math
 
-from musculo_ros.errors import InvalidParameter
-from musculo_ros.model import RigGeometry
-from musculo_ros.stability import resolve_theta0
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import RigGeometry
+from musculo_ros.core.stability import resolve_theta0
 import yaml
 
 
@@ -96,6 +96,9 @@ SIM_RIG_PARAMETERS = (
     ParamSpec('publish_clock', False, '-',
               'publish /clock so that nodes can run on use_sim_time'),
     ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
+    ParamSpec('clock_rate', 100.0, 'Hz',
+              'most /clock messages per second of wall time (each carries the newest '
+              'sample time)', 1.0, 1000.0),
     ParamSpec('initial_tensions', [0.0, 0.0], 'N',
               'tensions [F1, F2] applied from t = 0 until the first setpoint (default: limp)'),
 )
@@ -114,7 +117,14 @@ MONITOR_PARAMETERS = (
               'wall-clock time without joint states after which the data is stale',
               0.01, 60.0),
     ParamSpec('diagnostic_rate', 2.0, 'Hz', 'rate of /diagnostics', 1.0, 10.0),
+    ParamSpec('session', '', '-',
+              'name of this monitoring session, the first part of the run key of every '
+              'status (empty: a random one)'),
 )
+
+# Every parameter some node of the package declares: a name outside these
+# (a typo such as thetad) is an error, wherever it is given.
+ALL_PARAMETERS = RIG_PARAMETERS + COMMANDER_PARAMETERS + SIM_RIG_PARAMETERS + MONITOR_PARAMETERS
 
 # Parameters a parameter file must give for the stability report: a case
 # is described by all of its geometry, dynamics, control and target.

@@ -1,0 +1,203 @@
+"""
+The stability monitor's rules, free of ROS: what a command is, what a run reports.
+
+- :func:`classify_command`: whether the latest theta_d and tensions are a
+  new command to analyse, the one already analysed, the same one scaled
+  (a ramp of the commander), or not yet a command at all (no target or no
+  tensions, or tensions that do not balance at theta_d).
+- :class:`MismatchWatch`: unbalanced commands that last are a
+  misconfiguration (nodes on different parameter files), reported as an
+  ERROR status rather than an eternal ``waiting``.
+- :func:`level_and_message` and :func:`status_values`: the level, message
+  and key/values of the ``musculo_ros/stability`` status.
+- :func:`run_key` and :func:`status_of_session`: which run a status
+  belongs to, so that a late status of an earlier run (another monitor,
+  another command) is never taken for the verdict of the current one.
+"""
+
+import enum
+import math
+
+from musculo_ros.core.convergence import RunState
+from musculo_ros.core.model import potential_slope
+import numpy as np
+
+# Tensions closer than this (relative) to the last analysed ones are the same command.
+SAME_COMMAND = 1e-9
+# Tensions balance at theta_d when |P'(theta_d)| is below this share of |F| |J|.
+BALANCED = 1e-6
+# Seconds of unbalanced commands before the monitor reports a mismatch.
+MISMATCH_PATIENCE = 2.0
+
+
+class Level(enum.IntEnum):
+    """diagnostic_msgs/DiagnosticStatus levels."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+class CommandKind(enum.Enum):
+    """What the latest theta_d and tensions are to the monitor."""
+
+    INCOMPLETE = 'incomplete'  # no theta_d yet, no tensions yet, or all zero
+    UNBALANCED = 'unbalanced'  # tensions that do not hold the link at theta_d
+    SAME = 'same'              # the command already analysed
+    RESCALED = 'rescaled'      # the same direction, scaled: a ramp, the same run
+    NEW = 'new'                # a new command: analyse it, start a run
+
+
+def balanced(geometry, theta_d, tensions):
+    """Return whether tensions F hold the link at theta_d: P'(theta_d) = 0 to BALANCED."""
+    tensions = np.asarray(tensions, dtype=float)
+    if not np.any(tensions):
+        return False
+    scale = float(np.sum(tensions) * np.max(np.abs(geometry.moment_arms(theta_d))))
+    return abs(float(potential_slope(geometry, theta_d, tensions))) <= BALANCED * scale
+
+
+def classify_command(geometry, theta_d, tensions, analysed):
+    """
+    Classify the latest ``theta_d`` (rad) and ``tensions`` (N) as a :class:`CommandKind`.
+
+    ``analysed`` is ``(theta_d, tensions)`` of the command last analysed, or
+    None. A target whose tensions are still on their way, or tensions
+    mid-way between two targets, do not balance: they are no command yet.
+    """
+    if theta_d is None or tensions is None or not np.any(tensions):
+        return CommandKind.INCOMPLETE
+    tensions = np.asarray(tensions, dtype=float)
+    if not balanced(geometry, theta_d, tensions):
+        return CommandKind.UNBALANCED
+    if analysed is None:
+        return CommandKind.NEW
+    last_theta_d, last_tensions = analysed
+    if last_theta_d != theta_d:
+        return CommandKind.NEW
+    last_tensions = np.asarray(last_tensions, dtype=float)
+    if np.allclose(tensions, last_tensions, rtol=SAME_COMMAND, atol=0.0):
+        return CommandKind.SAME
+    if np.allclose(tensions / np.sum(tensions), last_tensions / np.sum(last_tensions),
+                   rtol=SAME_COMMAND, atol=0.0):
+        return CommandKind.RESCALED
+    return CommandKind.NEW
+
+
+class MismatchWatch:
+    """
+    Says when the same unbalanced tensions have lasted ``patience`` seconds.
+
+    Fed the kind of every command with its tensions and the time it was
+    seen (any steady clock, in s). Tensions on their way between two
+    targets (a ramp) change from one setpoint to the next and are never a
+    mismatch; the same tensions, republished and still unbalanced, are:
+    the nodes disagree on the rig. A balanced command ends the mismatch.
+    """
+
+    def __init__(self, patience=MISMATCH_PATIENCE):
+        self.patience = patience
+        self._since = None
+        self._tensions = None
+        self.mismatched = False
+
+    def observe(self, kind, now, tensions=None):
+        """Take one command's kind at time ``now``; return whether it is a mismatch."""
+        if kind is CommandKind.UNBALANCED:
+            tensions = None if tensions is None else np.asarray(tensions, dtype=float).copy()
+            if self._since is None or tensions is None or self._tensions is None \
+                    or not np.array_equal(tensions, self._tensions):
+                self._since, self._tensions = now, tensions
+            self.mismatched = now - self._since > self.patience
+        elif kind is not CommandKind.INCOMPLETE:
+            self._since = self._tensions = None
+            self.mismatched = False
+        return self.mismatched
+
+
+def level_and_message(tracker, mismatched=False):
+    """Return the :class:`Level` and message of a run as the tracker sees it."""
+    analysis = tracker.analysis
+    state = tracker.state
+    if state is RunState.STALE:
+        return Level.ERROR, 'stale: no joint states'
+    if mismatched:
+        return Level.ERROR, ('the tensions do not balance at theta_d for this geometry: '
+                             'are all nodes on the same parameter file?')
+    if state is RunState.DIVERGED:
+        return Level.ERROR, (
+            'diverged' + ('' if tracker.consistent else ', contradicting the prediction'))
+    if analysis is None or state is RunState.WAITING:
+        return Level.OK, 'waiting for joint states and a command'
+    if analysis.exact_verdict == 'unstable':
+        return Level.ERROR, f'{state}; theta_d predicted unstable'
+    if not tracker.consistent:
+        return Level.ERROR, f'{state}, contradicting the prediction'
+    if not analysis.theorem.holds:
+        return Level.WARN, f'{state}; theta_d not guaranteed by thm:sc'
+    return Level.OK, f'{state} as predicted'
+
+
+def run_key(session, run):
+    """Return the ``run`` key of a status: ``<session>/<run number>``."""
+    return f'{session}/{run}'
+
+
+def status_of_session(values, session):
+    """Return whether a status's key/values belong to a run of monitoring ``session``."""
+    return values.get('session') == session and values.get('run', '').startswith(
+        f'{session}/')
+
+
+def status_values(tracker, session, mismatched=False):
+    """Return the key/values of the status, as strings, in the order published."""
+    analysis = tracker.analysis
+    state = tracker.state
+    return {
+        'session': session,
+        'run': run_key(session, tracker.run),
+        'run_started': text(tracker.run_started),
+        'state': state.value,
+        'theta_d': text(tracker.theta_d),
+        'theta': text(tracker.theta),
+        'error': text(tracker.error),
+        'theorem_holds': text(None if analysis is None else analysis.theorem.holds),
+        'exact_verdict': 'unknown' if analysis is None else analysis.exact_verdict,
+        'stiffness': text(None if analysis is None else analysis.stiffness),
+        'settling_time': text(tracker.settling_time),
+        'settling_from': tracker.settling_from.value,
+        'consistent': text(tracker.consistent),
+        'prediction': 'none' if tracker.prediction is None else tracker.prediction.reason,
+        'tensions': ('none' if analysis is None
+                     else ' '.join(f'{f:.6g}' for f in analysis.tensions)),
+        'basin': ('none' if analysis is None or analysis.basin is None
+                  else f'{analysis.basin[0]:.6g} {analysis.basin[1]:.6g}'),
+        'resting_place': (tracker.resting_place().value if state is RunState.DIVERGED
+                          else 'none'),
+        'parameter_mismatch': text(mismatched),
+    }
+
+
+def summary_line(analysis):
+    """Return the one-line summary logged for each new command."""
+    theorem = 'guaranteed by thm:sc' if analysis.theorem.holds else 'NOT guaranteed by thm:sc'
+    equilibria = ', '.join(f'{e.theta:+.4f}{"s" if e.stable else "u"}'
+                           for e in analysis.equilibria) or 'none'
+    basin = ('none' if analysis.basin is None
+             else f'[{analysis.basin[0]:+.4f}, {analysis.basin[1]:+.4f}]')
+    return (f'theta_d = {analysis.theta_d:.6f} rad, F = ({analysis.tensions[0]:.4f}, '
+            f"{analysis.tensions[1]:.4f}) N: {theorem}; P''(theta_d) = "
+            f'{analysis.stiffness:+.5g} N m/rad ({analysis.exact_verdict}); '
+            f'equilibria {equilibria} rad (s stable, u unstable); basin {basin} rad')
+
+
+def text(value):
+    """Return a status value as text: none, true/false, nan, or 9 significant digits."""
+    if value is None:
+        return 'none'
+    if isinstance(value, (bool, np.bool_)):
+        return 'true' if value else 'false'
+    if isinstance(value, float) and math.isnan(value):
+        return 'nan'
+    return f'{value:.9g}' if isinstance(value, float) else str(value)

@@ -1,0 +1,167 @@
+"""
+``sim_rig``: the simulated rig, a drop-in substitute for the hardware.
+
+    ros2 run musculo_ros sim_rig [--ros-args -p publish_clock:=true -p real_time_factor:=5.0]
+
+Integrates the penalised equation eq:peq with the tensions received on
+``/tension_setpoints`` (zero until the first one arrives: the rig does not
+know v(theta_d)) and publishes ``sensor_msgs/JointState`` on
+``/joint_states`` at ``rate`` Hz of simulated time: position, velocity
+and effort (the muscle torque tau = -<J, F>, N m). With ``publish_clock``
+it also publishes ``/clock``, at most ``clock_rate`` times a wall second
+(each message the stamp of the newest sample), so that every node can run
+on ``use_sim_time``, faster than real time by ``real_time_factor``.
+``initial_tensions`` loads the rig from t = 0 (the paper's step input at
+the start), for runs that must be compared with a solution from t = 0.
+A setpoint above ``control.max_tension`` is dropped, as the commander
+would refuse it.
+
+The loop runs on the steady clock: simulated time is wall time since
+start times the real-time factor, so it does not drift. Samples lie on
+the grid k / rate of simulated time, each the integrator's state at
+exactly that time, whatever the timer's jitter; a late tick publishes the
+samples it owes. No callback integrates for longer than ``_TICK_BUDGET``,
+so the node always answers setpoints and signals; a simulation that
+cannot keep up (a stiff contact, a loaded machine) slows down, says so,
+and never skips a sample.
+"""
+
+import collections
+import math
+import sys
+import time
+
+from musculo_ros.core.config import SIM_RIG_PARAMETERS
+from musculo_ros.core.dynamics import PenalisedRig
+from musculo_ros.nodes import topics
+from musculo_ros.nodes.node_support import declare_rig, run
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMessage
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+
+# Wall seconds the simulation may fall behind before it slows down: a burst
+# of catch-up samples stays well inside what the publisher keeps.
+MAX_LAG = 0.25
+# Shortest timer period (s of wall time): faster sample rates go out in bursts,
+# since each executor wake-up costs far more than a publish.
+MIN_TICK = 1e-3
+# Longest one callback may integrate (s of wall time).
+_TICK_BUDGET = 0.05
+
+
+class SimRig(Node):
+    """Publishes the simulated joint state and listens for tensions."""
+
+    executable = 'sim_rig'
+
+    def __init__(self, **options):
+        # options (context, parameter_overrides, ...) are for in-process tests.
+        super().__init__('sim_rig', **options)
+        config, values = declare_rig(self, SIM_RIG_PARAMETERS)
+        self._rtf = values['real_time_factor']
+        self._joint_name = values['joint_name']
+        self._max_tension = config.control.max_tension
+        self._rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
+        if any(values['initial_tensions']):
+            self._rig.set_tensions(values['initial_tensions'])
+        # Stamps: simulated time itself when we are the clock, else wall time.
+        self._epoch = 0.0 if values['publish_clock'] else time.time()
+        self._wall_start = time.monotonic()
+        self._joint_states = self.create_publisher(JointState, topics.JOINT_STATES,
+                                                   topics.JOINT_STATES_QOS)
+        self._clock = (self.create_publisher(ClockMessage, topics.CLOCK, topics.CLOCK_QOS)
+                       if values['publish_clock'] else None)
+        self._clock_period = 1.0 / values['clock_rate']
+        self._last_clock = -math.inf  # steady-clock s of the last /clock
+        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
+                                 topics.SETPOINTS_QOS)
+        self._rate = values['rate']
+        self._next_sample = 0
+        self._published = None  # simulated time of the newest sample out
+        self._lagged = 0.0  # simulated seconds the run was held back
+        self._pending = collections.deque()  # (simulated time, tensions) still to apply
+        self.create_timer(max(1.0 / (self._rate * self._rtf), MIN_TICK), self._tick,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
+            f'real-time factor {self._rtf:g}' + (', publishing /clock' if self._clock else ''))
+
+    def sim_time(self):
+        """Return simulated seconds since start."""
+        return (time.monotonic() - self._wall_start) * self._rtf
+
+    def _on_setpoint(self, message):
+        try:
+            tensions = topics.parse_setpoint(message, self._max_tension)
+        except ValueError as error:
+            self.get_logger().warning(f'dropped a setpoint on /tension_setpoints: {error}',
+                                      throttle_duration_sec=topics.WARN_THROTTLE)
+            return
+        scheduled = self._pending[-1][1] if self._pending else list(self._rig.tensions)
+        if scheduled == tensions:
+            return
+        # The tensions act from the simulated time the setpoint arrived at; the
+        # samples due before it still see the old ones, however far behind the
+        # integrator is (it catches up in the ticks, never in this callback).
+        at_time = max(self.sim_time(), self._rig.time,
+                      self._pending[-1][0] if self._pending else 0.0)
+        self._pending.append((at_time, tensions))
+        self._catch_up(self.sim_time(), deadline=time.monotonic() + _TICK_BUDGET)
+
+    def _tick(self):
+        self._catch_up(self.sim_time(), deadline=time.monotonic() + _TICK_BUDGET)
+
+    def _catch_up(self, now, deadline):
+        # Publish every sample of the k / rate grid up to now: a late tick
+        # (the timer skips periods it missed) catches up instead of leaving gaps.
+        due = math.floor(now * self._rate + 1e-9)
+        while self._next_sample <= due:
+            sample_time = self._next_sample / self._rate
+            if self._pending and self._pending[0][0] <= sample_time:
+                at_time, tensions = self._pending[0]
+                if self._rig.advance(at_time, deadline) is None:
+                    break
+                self._rig.set_tensions(tensions)
+                self._pending.popleft()
+            state = self._rig.advance(sample_time, deadline)
+            if state is None:
+                break
+            self._publish_sample(sample_time, *state)
+            self._next_sample += 1
+        self._publish_clock()
+        lag = now - self._next_sample / self._rate
+        if lag > MAX_LAG * self._rtf:
+            # Too far behind to catch up in a burst (a stiff contact, a loaded
+            # machine): slow the simulation down rather than skip samples or
+            # stop publishing. Simulated time stays continuous; /clock and the
+            # stamps follow it, the achieved real-time factor drops.
+            self._wall_start += lag / self._rtf
+            self._lagged += lag
+            self.get_logger().warning(
+                f'running slower than real_time_factor {self._rtf:g}: simulated time '
+                f'held back by {self._lagged:.3f} s so far (the integrator cannot keep up '
+                'with rate x real_time_factor)', throttle_duration_sec=5.0)
+
+    def _publish_sample(self, sim_time, theta, omega):
+        self._joint_states.publish(topics.joint_state_message(
+            self._epoch + sim_time, self._joint_name, theta, omega, self._rig.torque()))
+        self._published = sim_time
+
+    def _publish_clock(self):
+        wall = time.monotonic()
+        if self._clock is None or self._published is None \
+                or wall - self._last_clock < self._clock_period:
+            return
+        self._last_clock = wall
+        self._clock.publish(topics.clock_message(self._epoch + self._published))
+
+
+def main(args=None):
+    return run(SimRig, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""
+``stability_monitor``: checks the observed convergence against the theory.
+
+    ros2 run musculo_ros stability_monitor [--ros-args -p session:=trial-07]
+
+Subscribes to ``/joint_states``, ``/tension_setpoints`` and ``/theta_d``.
+For each new command it analyses the tensions actually applied (theorem,
+exact criterion, equilibria, basin) and logs one summary line; it tracks
+the motion (waiting, converging, converged, diverged, stale) and
+publishes ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` with one
+status, ``musculo_ros/stability``, whose ``run`` key
+(``<session>/<run number>``) says which run it is the verdict of. The
+rules are in :mod:`musculo_ros.core.monitor_rules` and
+:mod:`musculo_ros.core.convergence`; this node only wires them up.
+"""
+
+import sys
+import time
+import uuid
+
+from diagnostic_msgs.msg import DiagnosticArray
+from musculo_ros.core.config import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
+from musculo_ros.core.convergence import ConvergenceTracker, RunState
+from musculo_ros.core.monitor_rules import (classify_command, CommandKind, level_and_message,
+                                            MismatchWatch, status_values, summary_line)
+from musculo_ros.core.stability import analyse
+from musculo_ros.nodes import topics
+from musculo_ros.nodes.node_support import declare_rig, run
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+_JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_name')
+
+
+class StabilityMonitor(Node):
+    """Analyses each command and watches the joint converge, or not."""
+
+    executable = 'stability_monitor'
+
+    def __init__(self, **options):
+        # options (context, parameter_overrides, ...) are for in-process tests.
+        super().__init__('stability_monitor', **options)
+        self._config, values = declare_rig(self, MONITOR_PARAMETERS + (_JOINT_NAME,))
+        self._joint_name = values['joint_name']
+        self._stale_timeout = values['stale_timeout']
+        self.session = values['session'] or uuid.uuid4().hex[:12]
+        self._tracker = ConvergenceTracker(values['tolerance'], values['settle_window'],
+                                           values['rest_velocity'], values['effort_tolerance'])
+        self._mismatch = MismatchWatch()
+        self._theta_d = None
+        self._tensions = None
+        self._analysed = None
+        self._last_joint_state = None  # steady-clock seconds
+        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                  topics.DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
+                                 topics.JOINT_STATES_QOS)
+        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
+                                 topics.SETPOINTS_QOS)
+        self.create_subscription(Float64, topics.THETA_D, self._on_theta_d, topics.THETA_D_QOS)
+        # Steady clock: staleness and diagnostics must go on when /clock stops.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / values['diagnostic_rate'], self._publish_diagnostics,
+                          clock=steady)
+        self.create_timer(min(0.05, self._stale_timeout / 4.0), self._check_stale, clock=steady)
+        self.get_logger().info(f'monitoring session {self.session}')
+
+    # --- inputs --------------------------------------------------------------
+
+    def _drop(self, what, error):
+        self.get_logger().warning(f'dropped {what}: {error}',
+                                  throttle_duration_sec=topics.WARN_THROTTLE)
+
+    def _on_theta_d(self, message):
+        try:
+            self._theta_d = topics.parse_theta_d(message)
+        except ValueError as error:
+            return self._drop('a message on /theta_d', error)
+        self._take_command()
+
+    def _on_setpoint(self, message):
+        try:
+            self._tensions = np.array(topics.parse_setpoint(message))
+        except ValueError as error:
+            return self._drop('a setpoint on /tension_setpoints', error)
+        self._take_command()
+
+    def _take_command(self):
+        kind = classify_command(self._config.geometry, self._theta_d, self._tensions,
+                                self._analysed)
+        if self._mismatch.observe(kind, time.monotonic(), self._tensions):
+            self.get_logger().warning(
+                f'tensions ({self._tensions[0]:.4f}, {self._tensions[1]:.4f}) N do not '
+                f'balance at theta_d = {self._theta_d:.6f} rad for this geometry: are all '
+                'nodes on the same parameter file?', throttle_duration_sec=10.0)
+        if kind not in (CommandKind.NEW, CommandKind.RESCALED):
+            return
+        self._analysed = (self._theta_d, self._tensions.copy())
+        analysis = analyse(self._config, theta_d=self._theta_d, tensions=self._tensions,
+                           with_stable_set=False)
+        if kind is CommandKind.RESCALED:
+            self._tracker.rescale(analysis)
+            return
+        before = self._tracker.state
+        self._tracker.command(analysis, self._config.geometry, self._config.dynamics)
+        self.get_logger().info(f'run {self._tracker.run}: {summary_line(analysis)}')
+        self._log_transition(before, self._tracker.state)
+
+    def _on_joint_state(self, message):
+        try:
+            sample = topics.parse_joint_state(message, self._joint_name)
+        except ValueError as error:
+            return self._drop('a joint state', error)
+        self._last_joint_state = time.monotonic()
+        before = self._tracker.state
+        after = self._tracker.update(sample.t, sample.theta, sample.omega, sample.effort)
+        self._log_transition(before, after)
+
+    def _check_stale(self):
+        if self._last_joint_state is None or self._tracker.state is RunState.STALE:
+            return
+        if time.monotonic() - self._last_joint_state > self._stale_timeout:
+            before = self._tracker.state
+            self._tracker.mark_stale()
+            self._log_transition(before, RunState.STALE)
+
+    def _log_transition(self, before, after):
+        if after is before:
+            return
+        tracker = self._tracker
+        detail = ''
+        if after is RunState.CONVERGED:
+            detail = f' after {tracker.settling_time:.3f} s (from the {tracker.settling_from})'
+        elif after is RunState.DIVERGED:
+            detail = f': resting at {tracker.theta:+.6f} rad ({tracker.resting_place()})'
+        elif after is RunState.STALE:
+            detail = f': no joint state for {self._stale_timeout:g} s'
+        self.get_logger().info(f'run {tracker.run}: {before} -> {after}{detail}')
+
+    # --- output --------------------------------------------------------------
+
+    def status_values(self):
+        """Return the key/values of the status as it stands."""
+        return status_values(self._tracker, self.session, self._mismatch.mismatched)
+
+    def _publish_diagnostics(self):
+        level, text = level_and_message(self._tracker, self._mismatch.mismatched)
+        self._diagnostics.publish(topics.diagnostics_message(
+            self.get_clock().now().to_msg(), level, text, self.status_values()))
+
+
+def main(args=None):
+    return run(StabilityMonitor, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

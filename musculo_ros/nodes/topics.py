@@ -1,0 +1,171 @@
+"""
+The wire contract: every topic's name and QoS, and every message built and parsed.
+
+One place for what crosses the wire, so that the nodes that write a
+message and the nodes (and tools) that read it agree on its form. No node
+builds or parses one of these messages by hand. A parser returns plain
+values or raises ``ValueError`` whose text names the offending field, so
+that the node can drop the message with one throttled warning and go on.
+"""
+
+import math
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from musculo_ros.core.convergence import JointSample
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+# --- topics and their QoS ----------------------------------------------------
+
+JOINT_STATES = 'joint_states'
+TENSION_SETPOINTS = 'tension_setpoints'
+THETA_D = 'theta_d'
+DIAGNOSTICS = 'diagnostics'
+CLOCK = 'clock'
+
+# Joint states are kept this deep, sender and receiver: the monitor times a
+# step from the first sample that shows it, and a node busy analysing a new
+# command (or descheduled on a loaded machine) must find every sample that
+# arrived meanwhile: 2 s at the 500 samples a wall second the demo sends.
+JOINT_STATE_DEPTH = 1000
+JOINT_STATES_QOS = QoSProfile(depth=JOINT_STATE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+SETPOINTS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# /theta_d is latched: a node that joins late still learns the target.
+THETA_D_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# rclpy's time source takes /clock best effort, one deep: a reliable writer
+# serves it and any reliable reader too.
+CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+# The monitor's one status in /diagnostics.
+STATUS_NAME = 'musculo_ros/stability'
+HARDWARE_ID = 'musculo_ros_rig'
+
+# At most one warning about dropped messages per this many seconds.
+WARN_THROTTLE = 1.0
+
+
+# --- time ----------------------------------------------------------------------
+
+def stamp(seconds_):
+    """Return a builtin_interfaces/Time for ``seconds_`` (>= 0)."""
+    whole = math.floor(seconds_)
+    return Time(sec=int(whole), nanosec=min(int(round((seconds_ - whole) * 1e9)), 999999999))
+
+
+def seconds(time_message):
+    """Return a builtin_interfaces/Time as float seconds."""
+    return time_message.sec + 1e-9 * time_message.nanosec
+
+
+def clock_message(seconds_):
+    """Return the ``/clock`` message for simulated time ``seconds_``."""
+    return Clock(clock=stamp(seconds_))
+
+
+# --- /joint_states -------------------------------------------------------------
+
+def joint_state_message(t, joint_name, theta, omega, effort):
+    """Return a JointState: stamp t (s), position rad, velocity rad/s, effort N m."""
+    message = JointState()
+    message.header.stamp = stamp(t)
+    message.name = [joint_name]
+    message.position = [float(theta)]
+    message.velocity = [float(omega)]
+    message.effort = [float(effort)]
+    return message
+
+
+def parse_joint_state(message, joint_name):
+    """
+    Return the :class:`JointSample` of ``joint_name`` in a JointState.
+
+    Position and velocity are required and must be finite; effort is
+    optional (None where the sender gives none, as an encoder does).
+    """
+    names = list(message.name)
+    if joint_name not in names:
+        raise ValueError(f'name: no joint {joint_name!r} in {names}')
+    index = names.index(joint_name)
+    values = {}
+    for field in ('position', 'velocity'):
+        array = getattr(message, field)
+        if len(array) <= index:
+            raise ValueError(f'{field}: {len(array)} values, none for joint {joint_name!r}')
+        values[field] = float(array[index])
+        if not math.isfinite(values[field]):
+            raise ValueError(f'{field}[{index}]: must be finite, got {values[field]}')
+    effort = float(message.effort[index]) if len(message.effort) > index else None
+    if effort is not None and not math.isfinite(effort):
+        effort = None  # an effort the sender could not measure tells nothing
+    return JointSample(seconds(message.header.stamp), values['position'], values['velocity'],
+                       effort)
+
+
+# --- /tension_setpoints --------------------------------------------------------
+
+def setpoint_message(tensions):
+    """Return the ``/tension_setpoints`` message for tensions (F1, F2) in N."""
+    message = Float64MultiArray()
+    message.layout.dim = [MultiArrayDimension(label='muscles', size=2, stride=2)]
+    message.data = [float(tensions[0]), float(tensions[1])]
+    return message
+
+
+def parse_setpoint(message, max_tension=math.inf):
+    """Return the tensions [F1, F2] (N) of a setpoint, or raise ValueError naming the field."""
+    data = list(message.data)
+    if len(data) != 2:
+        raise ValueError(f'data: expected 2 tensions [F1, F2] in N, got {len(data)} values')
+    for index, value in enumerate(data):
+        if not math.isfinite(value):
+            raise ValueError(f'data[{index}]: tension must be finite, got {value}')
+        if value < 0.0:
+            raise ValueError(f'data[{index}]: a muscle cannot push, got {value} N')
+        if value > max_tension:
+            raise ValueError(f'data[{index}]: {value:g} N exceeds control.max_tension '
+                             f'({max_tension:g} N)')
+    return data
+
+
+# --- /theta_d ------------------------------------------------------------------
+
+def theta_d_message(theta_d):
+    """Return the ``/theta_d`` message for a target angle in rad."""
+    return Float64(data=float(theta_d))
+
+
+def parse_theta_d(message):
+    """Return the target angle (rad) of a ``/theta_d`` message."""
+    if not math.isfinite(message.data):
+        raise ValueError(f'data: theta_d must be finite, got {message.data}')
+    return float(message.data)
+
+
+# --- /diagnostics --------------------------------------------------------------
+
+def diagnostics_message(header_stamp, level, text, values):
+    """Return a DiagnosticArray holding the monitor's one status."""
+    status = DiagnosticStatus(name=STATUS_NAME, hardware_id=HARDWARE_ID, level=bytes([level]),
+                              message=text)
+    status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+    array = DiagnosticArray()
+    array.header.stamp = header_stamp
+    array.status = [status]
+    return array
+
+
+def parse_statuses(array, name=STATUS_NAME):
+    """Return ``(level, message, {key: value})`` of each status called ``name``."""
+    found = []
+    for status in array.status:
+        if status.name != name:
+            continue
+        level = status.level
+        level = int.from_bytes(level, 'little') if isinstance(level, bytes) else int(level)
+        found.append((level, status.message, {kv.key: kv.value for kv in status.values}))
+    return found

@@ -1,0 +1,1 @@
+"""Command-line tools: reports, the closed-loop demo and its process harness."""

@@ -1,0 +1,260 @@
+"""
+Run the installed nodes in closed loop as separate processes, and watch them.
+
+The demo (``closed_loop_demo``) and the node tests both start
+``sim_rig``, ``commander`` and ``stability_monitor`` exactly as
+``ros2 run musculo_ros <exe>`` would (the executable found through the
+ament index in ``lib/musculo_ros``) and observe them over DDS with an
+:class:`Observer` node. Nothing here imitates ``ros2`` or ``launch``:
+it starts processes and listens to topics.
+"""
+
+import gc
+import os
+import pathlib
+import signal
+import subprocess
+import time
+import uuid
+
+from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
+from musculo_ros.core.monitor_rules import status_of_session
+from musculo_ros.nodes import topics
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMessage
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+# Where node logs go unless a log_dir is given (the soak sets it per run).
+LOG_DIR_VARIABLE = 'MUSCULO_ROS_LOG_DIR'
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def executable_path(name):
+    """Return ``<prefix>/lib/musculo_ros/<name>``, where ``ros2 run`` looks."""
+    return str(pathlib.Path(get_package_prefix('musculo_ros')) / 'lib' / 'musculo_ros' / name)
+
+
+def ros_arguments(params_file=None, **parameters):
+    """Return ``--ros-args`` for a parameter file and ``name=value`` overrides."""
+    args = ['--ros-args']
+    if params_file is not None:
+        args += ['--params-file', str(params_file)]
+    for name, value in parameters.items():
+        text = ('true' if value else 'false') if isinstance(value, bool) else repr(value)
+        args += ['-p', f'{name.replace("__", ".")}:={text}']
+    return args
+
+
+class NodeProcess:
+    """One executable of the package running as its own process."""
+
+    def __init__(self, name, arguments=(), log_dir=None):
+        self.name = name
+        self.hung = False
+        log_dir = pathlib.Path(log_dir or os.environ.get(LOG_DIR_VARIABLE)
+                               or os.environ.get('TMPDIR', '/tmp'))
+        self.log_path = log_dir / f'{name}-{os.getpid()}-{time.monotonic_ns()}.log'
+        self._log = open(self.log_path, 'w')
+        # Started with SIGINT and SIGTERM blocked: a stop sent while the
+        # interpreter is still starting waits until the node takes the signals
+        # over (musculo_ros.nodes.shutdown), instead of meeting Python's default.
+        self.process = subprocess.Popen([executable_path(name), *arguments],
+                                        stdout=self._log, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, preexec_fn=_block_stops)
+
+    def stop(self, sig=signal.SIGINT, timeout=10.0):
+        """
+        Send ``sig`` and wait; return the exit status.
+
+        A node still running after ``timeout`` is asked for a dump of its
+        threads' stacks (SIGUSR1, into its log) and then killed.
+        """
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.hung = True
+                self.process.send_signal(signal.SIGUSR1)
+                try:
+                    self.process.wait(1.0)
+                except subprocess.TimeoutExpired:
+                    pass
+                self.process.kill()
+                self.process.wait()
+        self._log.close()
+        return self.process.returncode
+
+    def output(self):
+        """Return what the process printed so far."""
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text()
+
+
+def _block_stops():
+    signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+
+
+class Observer(Node):
+    """
+    Listens to what the closed loop publishes.
+
+    It takes the monitor's status only from the monitoring session it is
+    told to watch (:meth:`reset`): a status of an earlier run, late in the
+    queue or sent by anyone else, is counted in :attr:`ignored_statuses`
+    and never taken for the current verdict. Malformed messages are
+    counted in :attr:`malformed` and dropped.
+    """
+
+    def __init__(self, context=None):
+        super().__init__('musculo_ros_observer', context=context)
+        self.reset()
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                 topics.DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
+                                 topics.JOINT_STATES_QOS)
+        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
+                                 topics.SETPOINTS_QOS)
+        self.create_subscription(Float64, topics.THETA_D, self._on_theta_d, topics.THETA_D_QOS)
+        self.create_subscription(ClockMessage, topics.CLOCK, self._on_clock, topics.CLOCK_QOS)
+
+    def destroy_node(self):
+        # Executor first, then its wait-set generator collected, then the node:
+        # a wait set finalised after the entities it watched can crash rclpy.
+        self._executor.shutdown()
+        self._executor = None
+        gc.collect()
+        return super().destroy_node()
+
+    def reset(self, session=None, joint_name='joint1'):
+        """Forget what was seen; from now on take statuses of ``session`` only (None: any)."""
+        self.session = session
+        self.joint_name = joint_name
+        self.status = self.level = self.message = self.joint_state = self.setpoint = None
+        self.theta_d = self.clock = None
+        self.joint_states = self.setpoints = self.ignored_statuses = self.malformed = 0
+        self.trajectory = []  # (stamp s, position rad, velocity rad/s, effort N m or None)
+
+    def _on_diagnostics(self, message):
+        for level, text, values in topics.parse_statuses(message):
+            if self.session is not None and not status_of_session(values, self.session):
+                self.ignored_statuses += 1
+                continue
+            self.status, self.level, self.message = values, level, text
+
+    def _on_joint_state(self, message):
+        try:
+            sample = topics.parse_joint_state(message, self.joint_name)
+        except ValueError:
+            self.malformed += 1
+            return
+        self.joint_state = sample
+        self.joint_states += 1
+        self.trajectory.append((sample.t, sample.theta, sample.omega, sample.effort))
+
+    def _on_setpoint(self, message):
+        try:
+            self.setpoint = topics.parse_setpoint(message)
+        except ValueError:
+            self.malformed += 1
+            return
+        self.setpoints += 1
+
+    def _on_theta_d(self, message):
+        try:
+            self.theta_d = topics.parse_theta_d(message)
+        except ValueError:
+            self.malformed += 1
+
+    def _on_clock(self, message):
+        self.clock = topics.seconds(message.clock)
+
+    @property
+    def theta(self):
+        return None if self.joint_state is None else self.joint_state.theta
+
+    def state(self):
+        return None if self.status is None else self.status['state']
+
+    def spin_until(self, predicate, timeout, interrupted=None):
+        """
+        Spin until ``predicate()`` holds or ``timeout`` wall seconds pass; return it.
+
+        ``interrupted()``, when given, is asked between spins: once true, the
+        wait raises :class:`Interrupted`.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if interrupted is not None and interrupted():
+                raise Interrupted()
+            self._executor.spin_once(timeout_sec=0.05)
+            if predicate():
+                return True
+        return bool(predicate())
+
+
+class Interrupted(Exception):
+    """A wait of the observer was cut short by a stop request."""
+
+
+def new_session(name):
+    """Return a fresh monitoring session name for a run of case ``name``."""
+    return f'{name}-{uuid.uuid4().hex[:8]}'
+
+
+# The verdicts that end a run.
+VERDICTS = ('converged', 'diverged')
+
+
+def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60.0,
+             log_dir=None, interrupted=None):
+    """
+    Run one case in closed loop on /clock; return what its own monitor reported.
+
+    Starts ``sim_rig`` and ``stability_monitor`` (in a monitoring session
+    of its own), then ``commander`` once the monitor watches the limp rig,
+    waits until that monitor reports ``converged`` or ``diverged`` (or
+    ``timeout`` wall seconds pass), and stops the three processes with
+    SIGINT, as ``ros2 launch`` does. Only statuses of this run's session
+    count: a late status of an earlier case can never be taken for this
+    one's verdict. ``interrupted`` is passed on to
+    :meth:`Observer.spin_until`.
+    """
+    session = new_session(pathlib.Path(params_file).stem)
+    observer.reset(session)
+    start = time.monotonic()
+    processes = [
+        NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
+                                             real_time_factor=real_time_factor, rate=rate),
+                    log_dir),
+        NodeProcess('stability_monitor', ros_arguments(params_file, use_sim_time=True,
+                                                       session=session), log_dir),
+    ]
+    finished = False
+    try:
+        # The commander comes last, once the monitor watches the limp rig: the
+        # monitor then sees the step input arrive and times the settling from it.
+        watching = observer.spin_until(lambda: observer.status is not None
+                                       and observer.status['theta'] != 'nan', timeout,
+                                       interrupted)
+        if watching:
+            processes.append(NodeProcess('commander', ros_arguments(params_file,
+                                                                    use_sim_time=True),
+                                         log_dir))
+            finished = observer.spin_until(lambda: observer.state() in VERDICTS, timeout,
+                                           interrupted)
+    finally:
+        exit_codes = [p.stop() for p in processes]
+    result = dict(observer.status or {})
+    result.update(finished=finished, session=session, wall_time=time.monotonic() - start,
+                  sim_time=observer.clock, exit_codes=exit_codes,
+                  joint_states_seen=observer.joint_states,
+                  ignored_statuses=observer.ignored_statuses,
+                  logs={p.name: str(p.log_path) for p in processes})
+    return result

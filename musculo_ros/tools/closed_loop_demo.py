@@ -1,0 +1,150 @@
+"""
+``closed_loop_demo``: the paper's four cases in closed loop, over DDS, on /clock.
+
+    ros2 run musculo_ros closed_loop_demo [--real-time-factor 5] [CASE.yaml ...]
+
+For each case it starts the installed ``sim_rig`` (publishing /clock,
+faster than real time), ``commander`` and ``stability_monitor`` as separate
+processes, waits for the verdict of that case's own monitor and prints
+the final state, the settling time or the end angle, and whether
+observation and theory agree. Unless told otherwise it keeps DDS on this
+machine and in a domain of its own. Exit status: 0 when every case
+behaved as the theory predicts, 1 when one did not, 2 on bad input (one
+line naming it, before anything starts), 130 or 143 when stopped by
+SIGINT or SIGTERM (the nodes are stopped first).
+"""
+
+import argparse
+import math
+import os
+import pathlib
+import random
+import signal
+import sys
+
+from ament_index_python.packages import get_package_share_directory
+from musculo_ros.core.config import config_from_file, SIM_RIG_PARAMETERS
+from musculo_ros.core.errors import InvalidParameter
+
+CASES = ('paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')
+_SPECS = {spec.name: spec for spec in SIM_RIG_PARAMETERS}
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog='closed_loop_demo', description=__doc__.split('\n')[1])
+    parser.add_argument('cases', nargs='*', help='parameter files (default: the paper cases)')
+    parser.add_argument('--real-time-factor', type=float, default=5.0,
+                        help='simulated seconds per wall second (default 5)')
+    parser.add_argument('--rate', type=float, default=100.0,
+                        help='sim_rig joint state rate in Hz of simulated time (default 100)')
+    parser.add_argument('--timeout', type=float, default=60.0,
+                        help='wall-clock seconds to wait for a verdict per case (default 60)')
+    return parser
+
+
+def check_arguments(args):
+    """Raise :class:`InvalidParameter` naming the first bad argument or case file."""
+    for option, spec_name in (('--real-time-factor', 'real_time_factor'), ('--rate', 'rate')):
+        value, spec = getattr(args, option[2:].replace('-', '_')), _SPECS[spec_name]
+        if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
+            raise InvalidParameter(option, f'must lie in [{spec.minimum:g}, {spec.maximum:g}], '
+                                           f'got {value:g}')
+    if not (math.isfinite(args.timeout) and args.timeout > 0.0):
+        raise InvalidParameter('--timeout', f'must be a positive number of seconds, got '
+                                            f'{args.timeout:g}')
+    for case in args.cases:
+        config_from_file(case)  # strict: every rig group given, no unknown name
+
+
+class _StopRequest:
+    """SIGINT or SIGTERM, noted so that the nodes can be stopped before exiting."""
+
+    def __init__(self):
+        self.signal = None
+        for number in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(number, self._note)
+
+    def _note(self, number, _frame):
+        self.signal = number
+
+    def __call__(self):
+        return self.signal is not None
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    share = pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
+    args.cases = args.cases or [str(share / f'{name}.yaml') for name in CASES]
+    try:
+        check_arguments(args)
+    except InvalidParameter as error:
+        print(f'closed_loop_demo: error: {error}', file=sys.stderr)
+        return 2
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
+    stop = _StopRequest()
+    # Imported only now: rclpy reads the DDS environment when it loads.
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from musculo_ros.tools.closed_loop import Interrupted, Observer, run_case
+    print(f'closed loop over DDS: domain {os.environ["ROS_DOMAIN_ID"]}, '
+          f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}, real-time factor '
+          f'{args.real_time_factor:g}, joint states at {args.rate:g} Hz (simulated time)',
+          flush=True)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    observer = Observer()
+    failures = 0
+    try:
+        for case in args.cases:
+            if stop():
+                raise Interrupted()
+            result = run_case(observer, case, args.real_time_factor, args.rate, args.timeout,
+                              interrupted=stop)
+            print(format_result(pathlib.Path(case).stem, result), flush=True)
+            failures += not passed(result)
+    except Interrupted:
+        print(f'stopped by {signal.Signals(stop.signal).name}; nodes stopped', file=sys.stderr)
+        return 128 + stop.signal
+    finally:
+        observer.destroy_node()
+        rclpy.try_shutdown()
+    print('all cases behaved as the theory predicts' if not failures
+          else f'{failures} case(s) did not finish as predicted')
+    return 1 if failures else 0
+
+
+def passed(result):
+    """Return whether a case reached a verdict consistent with the theory, cleanly."""
+    return (result['finished'] and result.get('consistent') == 'true'
+            and all(code == 0 for code in result['exit_codes']))
+
+
+def format_result(name, result):
+    """Return the lines printed for one case: only what its own run reported."""
+    state = result.get('state', 'no status from this run')
+    lines = [f'{name}:  (run {result.get("run", result["session"] + "/-")})']
+    if state == 'converged':
+        outcome = (f'converged to theta_d = {float(result["theta_d"]):.6f} rad after '
+                   f'{float(result["settling_time"]):.3f} s (simulated, from the '
+                   f'{result.get("settling_from", "?")})')
+    else:
+        outcome = f'{state}, ending at theta = {float(result.get("theta", "nan")):+.6f} rad' \
+            + (f' ({result["resting_place"]})' if result.get('resting_place', 'none') != 'none'
+               else '')
+    lines.append(f'  monitor      {outcome}')
+    lines.append(f'  theory       thm:sc holds: {result.get("theorem_holds", "?")}; exact: '
+                 f'{result.get("exact_verdict", "?")} (P\'\' = {result.get("stiffness", "?")} '
+                 'N m/rad)')
+    lines.append(f'  consistent   {result.get("consistent", "?")}'
+                 + ('' if result['finished'] else '  (no verdict before the timeout)'))
+    sim = result.get('sim_time')
+    lines.append(f'  took         {result["wall_time"]:.1f} s wall'
+                 + ('' if sim is None or math.isnan(sim) else f', {sim:.1f} s simulated')
+                 + f'; node exit codes {result["exit_codes"]}')
+    if not passed(result):
+        lines.append('  node logs    ' + ', '.join(result['logs'].values()))
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

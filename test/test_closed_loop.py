@@ -1,0 +1,235 @@
+"""
+The nodes in closed loop over real DDS, as separate processes from the install tree.
+
+Every test waits on a condition with a deadline while spinning an
+observer node; none sleeps for a fixed time. The DDS domain of the run is
+its own (conftest.py). What needs no DDS between processes is tested in
+process, in test_sim_rig.py, test_commander.py and test_stability_monitor.py.
+"""
+
+import math
+import signal
+
+from diagnostic_msgs.msg import DiagnosticArray
+from musculo_ros.core.model import internal_force
+from musculo_ros.core.monitor_rules import Level
+from musculo_ros.nodes import topics
+from musculo_ros.tools.closed_loop import NodeProcess, Observer, ros_arguments, run_case
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from test_dynamics import reference_solution
+
+# Wall-clock deadlines (s): generous, since a loaded CI machine is slow.
+DISCOVERY = 20.0
+RUN = 60.0
+THETA_D = math.pi / 12
+
+
+@pytest.fixture
+def observer():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Observer(context=context)
+    yield node
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def processes(tmp_path):
+    started = []
+
+    def start(name, *args, **parameters):
+        process = NodeProcess(name, ros_arguments(*args, **parameters), log_dir=tmp_path)
+        started.append(process)
+        return process
+    yield start
+    for process in started:
+        process.stop(signal.SIGKILL)
+
+
+def spin(observer, predicate, timeout=RUN):
+    return observer.spin_until(predicate, timeout)
+
+
+def converged_at(observer, target):
+    """Return whether the monitor says converged to ``target`` and the rig is there."""
+    return (observer.state() == 'converged' and observer.theta is not None
+            and abs(float(observer.status['theta_d']) - target) < 1e-8
+            and abs(observer.theta - target) < 1e-3)
+
+
+def test_the_design_cards_three_commands_converge(observer, processes):
+    # ros2 run musculo_ros sim_rig / commander --ros-args -p theta_d:=0.2618 / stability_monitor
+    processes('sim_rig')
+    processes('commander', theta_d=0.2618)
+    processes('stability_monitor', session='card')
+    observer.reset('card')
+    assert spin(observer, lambda: converged_at(observer, 0.2618))
+    assert observer.status['consistent'] == 'true'
+    assert observer.status['theorem_holds'] == 'true'
+    assert observer.level == Level.OK
+
+
+def expected_settling_time(config, tolerance=1e-3, horizon=10.0):
+    """
+    Return when an independent solution of eq:peq enters the band for good.
+
+    The limp rig rests at theta(0) until the step, so the settling time from
+    the step is that of the reference solution with the tensions on from t = 0.
+    """
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    times = np.linspace(0.0, horizon, 100001)
+    outside = np.abs(reference_solution(config, [(0.0, forces)], horizon)(times)
+                     - config.theta_d) >= tolerance
+    assert not outside[-1]
+    return times[np.flatnonzero(outside)[-1] + 1]
+
+
+@pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_rig_stable'])
+def test_stable_paper_cases_converge_timed_from_the_step(observer, config_dir, paper_config,
+                                                         tmp_path, case):
+    result = run_case(observer, config_dir / f'{case}.yaml', timeout=RUN, log_dir=tmp_path)
+    assert result['finished'] and result['state'] == 'converged'
+    assert result['run'] == f'{result["session"]}/1'
+    assert abs(float(result['theta']) - THETA_D) < 1e-3
+    assert result['consistent'] == 'true'
+    assert result['exact_verdict'] == 'asymptotically_stable'
+    assert result['exit_codes'] == [0, 0, 0]
+    # Timed from the step input the monitor saw arrive: the time an independent
+    # solution takes, to the 10 ms of the sample grid on either side (the step
+    # falls between two samples, and so does the entry into the band).
+    assert result['settling_from'] == 'command'
+    expected = expected_settling_time(paper_config(case))
+    assert abs(float(result['settling_time']) - expected) <= 0.02 + 1e-9
+
+
+@pytest.mark.parametrize('case,limit', [('paper_sim_unstable', -math.pi / 180),
+                                        ('paper_rig_unstable', -math.pi / 3)])
+def test_unstable_paper_cases_end_on_the_lower_limit(observer, config_dir, tmp_path, case,
+                                                     limit):
+    result = run_case(observer, config_dir / f'{case}.yaml', timeout=RUN, log_dir=tmp_path)
+    assert result['finished'] and result['state'] == 'diverged'
+    assert result['exact_verdict'] == 'unstable'
+    assert result['consistent'] == 'true'
+    assert result['resting_place'] == 'joint_limit'
+    assert float(result['theta']) < limit  # resting on the penalty, past the limit
+    assert result['exit_codes'] == [0, 0, 0]
+
+
+def test_a_status_of_an_earlier_run_is_never_taken_for_the_verdict(observer, config_dir,
+                                                                   tmp_path):
+    # A stale verdict of another session, published while the case runs: the
+    # runner must ignore it and report its own monitor's.
+    forger = observer.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                       topics.DIAGNOSTICS_QOS)
+    forged = {'session': 'earlier', 'run': 'earlier/1', 'state': 'diverged',
+              'consistent': 'true', 'theta': '-1', 'theta_d': '0.1'}
+    observer.create_timer(0.05, lambda: forger.publish(topics.diagnostics_message(
+        observer.get_clock().now().to_msg(), Level.ERROR, 'diverged', forged)))
+    result = run_case(observer, config_dir / 'paper_rig_stable.yaml', timeout=RUN,
+                      log_dir=tmp_path)
+    assert result['ignored_statuses'] > 0
+    assert result['state'] == 'converged'
+    assert result['session'] != 'earlier' and result['run'].startswith(result['session'])
+
+
+def _set_parameter(observer, node, name, value):
+    client = observer.create_client(SetParameters, f'/{node}/set_parameters')
+    try:
+        assert spin(observer, client.service_is_ready, DISCOVERY)
+        request = SetParameters.Request(parameters=[Parameter(
+            name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                            double_value=value))])
+        future = client.call_async(request)
+        assert spin(observer, future.done, DISCOVERY)
+        return future.result().results[0]
+    finally:
+        observer.destroy_client(client)
+
+
+def test_live_theta_d_change_over_the_parameter_service(observer, processes):
+    processes('sim_rig', real_time_factor=5.0, publish_clock=True, rate=100.0)
+    processes('commander', use_sim_time=True, control__max_tension=15.0)
+    processes('stability_monitor', use_sim_time=True, session='live')
+    observer.reset('live')
+    assert spin(observer, lambda: converged_at(observer, THETA_D))
+    first_run = observer.status['run']
+    result = _set_parameter(observer, 'commander', 'theta_d', 0.5)
+    assert result.successful, result.reason
+    assert spin(observer, lambda: converged_at(observer, 0.5))
+    assert observer.status['run'] != first_run  # a new command is a new run
+    before = list(observer.setpoint)
+    # Outside the joint range, and a target whose F2 would exceed max_tension (15 N).
+    for bad, reason in ((2.0, 'theta_d: must lie inside the joint range'),
+                        (-1.0, 'exceeds control.max_tension')):
+        result = _set_parameter(observer, 'commander', 'theta_d', bad)
+        assert not result.successful
+        assert reason in result.reason
+    count = observer.setpoints
+    assert spin(observer, lambda: observer.setpoints > count + 5, DISCOVERY)
+    assert observer.setpoint == before
+    assert observer.theta_d == 0.5
+
+
+def test_start_up_only_parameters_are_read_only_over_the_service(observer, processes):
+    processes('sim_rig')
+    result = _set_parameter(observer, 'sim_rig', 'real_time_factor', 5.0)
+    assert not result.successful and 'read-only' in result.reason
+
+
+def test_monitor_reports_stale_and_a_new_run_when_the_rig_restarts(observer, processes):
+    sim = processes('sim_rig', real_time_factor=5.0, publish_clock=True, rate=100.0)
+    processes('commander', use_sim_time=True)
+    processes('stability_monitor', use_sim_time=True, stale_timeout=1.0, session='restart')
+    observer.reset('restart')
+    assert spin(observer, lambda: converged_at(observer, THETA_D))
+    first_run = observer.status['run']
+    assert sim.stop(signal.SIGKILL) != 0
+    assert spin(observer, lambda: observer.state() == 'stale', DISCOVERY)
+    assert observer.level == Level.ERROR
+    processes('sim_rig', real_time_factor=5.0, publish_clock=True, rate=100.0)
+    assert spin(observer, lambda: converged_at(observer, THETA_D)
+                and observer.status['run'] != first_run)
+    assert observer.status['consistent'] == 'true'
+
+
+def test_a_monitor_stalled_at_the_step_still_times_it_from_the_command(observer, processes,
+                                                                       config_dir):
+    # Stopped for half a second (250 samples) just as the commander starts, the
+    # monitor finds every joint state queued when it resumes, the first loaded
+    # ones included: the settling time is the 4.87 s of the slow mode, not less.
+    params = config_dir / 'paper_sim_stable.yaml'
+    processes('sim_rig', params, publish_clock=True, real_time_factor=5.0, rate=100.0)
+    monitor = processes('stability_monitor', params, use_sim_time=True, session='stalled')
+    observer.reset('stalled')
+    assert spin(observer, lambda: observer.status is not None
+                and observer.status['theta'] != 'nan', DISCOVERY)
+    processes('commander', params, use_sim_time=True)
+    assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
+    monitor.process.send_signal(signal.SIGSTOP)
+    try:
+        observer.spin_until(lambda: False, 0.5)
+    finally:
+        monitor.process.send_signal(signal.SIGCONT)
+    assert spin(observer, lambda: observer.state() == 'converged')
+    assert observer.status['settling_from'] == 'command'
+    assert 4.5 < float(observer.status['settling_time']) < 5.2
+
+
+def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processes,
+                                                              paper_config):
+    processes('sim_rig', real_time_factor=2.0, publish_clock=True, rate=100.0)
+    assert spin(observer, lambda: observer.clock is not None and observer.clock > 2.0,
+                DISCOVERY)
+    processes('commander', use_sim_time=True, ramp_time=10.0)  # 5 s of wall time
+    assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
+    first = list(observer.setpoint)
+    assert spin(observer, lambda: observer.setpoint[1] > first[1] + 1e-9, DISCOVERY)
+    config = paper_config('paper_rig_stable')  # the defaults
+    full = internal_force(config.geometry, THETA_D, 7.84)
+    assert first[0] < 7.84 and first[1] < full[1]
+    assert spin(observer, lambda: np.allclose(observer.setpoint, full, rtol=1e-12), RUN)

@@ -1,0 +1,86 @@
+"""The installed ``closed_loop_demo``: bad input, a real run, and a stop mid-run."""
+
+import os
+import re
+import signal
+import subprocess
+import time
+
+from conftest import executable
+import pytest
+
+
+def demo(*args, **popen):
+    return subprocess.Popen([executable('closed_loop_demo'), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **popen)
+
+
+@pytest.mark.parametrize('args,message', [
+    (['missing.yaml'], 'params_file: cannot read missing.yaml: No such file or directory'),
+    (['--real-time-factor', '-1'], '--real-time-factor: must lie in [0.01, 1000], got -1'),
+    (['--rate', 'nan'], '--rate: must lie in [1, 10000], got nan'),
+    (['--timeout', '0'], '--timeout: must be a positive number of seconds, got 0'),
+])
+def test_bad_input_is_named_in_one_line_before_anything_starts(args, message):
+    result = demo(*args)
+    out, err = result.communicate(timeout=30)
+    assert result.returncode == 2
+    assert err.strip() == f'closed_loop_demo: error: {message}'
+    assert out == ''
+
+
+@pytest.mark.parametrize('content,message', [
+    ('/**:\n  ros__parameters: [\n', 'is not valid YAML'),
+    ('/**:\n  ros__parameters:\n    theta_d: 0.3\n', 'geometry.L0: is missing from'),
+])
+def test_a_malformed_case_file_is_named_in_one_line(tmp_path, config_dir, content, message):
+    path = tmp_path / 'case.yaml'
+    path.write_text(content)
+    result = demo(str(config_dir / 'paper_rig_stable.yaml'), str(path))
+    out, err = result.communicate(timeout=30)
+    assert result.returncode == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert out == ''
+
+
+def test_a_wrongly_typed_value_in_a_case_file_is_named(tmp_path, config_dir):
+    path = tmp_path / 'case.yaml'
+    path.write_text((config_dir / 'paper_rig_stable.yaml').read_text()
+                    .replace('theta_d: 0.2617993877991494', 'theta_d: fifteen degrees'))
+    result = demo(str(path))
+    _, err = result.communicate(timeout=30)
+    assert result.returncode == 2
+    assert "theta_d: must be a floating-point number in rad, got 'fifteen degrees'" in err
+
+
+def test_one_case_runs_and_prints_its_own_run(config_dir, tmp_path):
+    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
+    result = demo(str(config_dir / 'paper_rig_stable.yaml'), env=env)
+    out, err = result.communicate(timeout=180)
+    assert result.returncode == 0, out + err
+    run = re.search(r'paper_rig_stable:  \(run (paper_rig_stable-[0-9a-f]{8})/1\)', out)
+    assert run, out
+    assert 'converged to theta_d = 0.261799 rad' in out
+    assert 'node exit codes [0, 0, 0]' in out
+    assert out.strip().endswith('all cases behaved as the theory predicts')
+    # The monitor of that run logged the same session.
+    logs = [p.read_text() for p in tmp_path.glob('stability_monitor-*.log')]
+    assert len(logs) == 1 and f'monitoring session {run.group(1)}' in logs[0]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tmp_path, sig):
+    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
+    result = demo(str(config_dir / 'paper_sim_stable.yaml'), env=env)
+    # Mid-run: once the demo has started its first nodes.
+    assert 'closed loop over DDS' in result.stdout.readline()
+    deadline = time.monotonic() + 30.0
+    while not list(tmp_path.glob('stability_monitor-*.log')) and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the log directory, within a deadline
+    result.send_signal(sig)
+    _, err = result.communicate(timeout=60)
+    assert result.returncode == 128 + sig, err
+    assert f'stopped by {signal.Signals(sig).name}; nodes stopped' in err
+    assert 'Traceback' not in err
+    logs = list(tmp_path.glob('*.log'))
+    assert logs and all('Traceback' not in p.read_text() for p in logs)

@@ -1,0 +1,133 @@
+"""
+The installed executables as processes: start-up errors, and stopping at any moment.
+
+Each is resolved as ``ros2 run musculo_ros <exe>`` resolves it. A node
+must stop within 2 s of SIGINT or SIGTERM whenever it comes: during
+start-up, during discovery, while it works. The harness of these tests
+starts the nodes with both signals blocked (as NodeProcess does), so a
+signal sent while the interpreter itself is starting waits for the node's
+own handler; a test below also sends one with nothing blocked.
+"""
+
+import random
+import signal
+import subprocess
+import time
+
+from conftest import executable
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
+import pytest
+
+NODES = ('sim_rig', 'commander', 'stability_monitor')
+# A stop must take at most 2 s; the wait allows for a loaded machine's scheduling.
+STOP_WAIT = 10.0
+
+
+def _wait_for_exit(process, timeout=STOP_WAIT):
+    try:
+        return process.wait(timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+        raise AssertionError(f'still running {timeout} s after the signal') from None
+
+
+@pytest.mark.parametrize('name', NODES)
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_at_a_random_moment_of_start_up_is_clean(tmp_path, name, sig):
+    # Moments from the first instant of the process to past discovery; each node
+    # and signal a few times (make soak repeats the whole suite).
+    rng = random.Random(f'{name}{sig}')
+    for delay in sorted(rng.uniform(0.0, 2.5) for _ in range(4)):
+        node = NodeProcess(name, ros_arguments(), log_dir=tmp_path)
+        start = time.monotonic()
+        while time.monotonic() - start < delay and node.process.poll() is None:
+            time.sleep(0.01)  # the random moment itself, not a wait for a condition
+        node.process.send_signal(sig)
+        code = _wait_for_exit(node.process)
+        output = node.output()
+        assert code == 0, f'{name} after {delay:.2f} s: exit {code}\n{output}'
+        assert 'Traceback' not in output
+
+
+@pytest.mark.parametrize('name', NODES)
+def test_a_signal_before_the_node_handles_signals_ends_it(tmp_path, name):
+    # Without the harness's blocking, a signal in the interpreter's own start
+    # (before the package's first line) meets Python's default: the process
+    # ends all the same, and promptly.
+    with open(tmp_path / 'log', 'w') as log:
+        process = subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT)
+        process.send_signal(signal.SIGINT)
+        assert _wait_for_exit(process) in (0, 1, -signal.SIGINT)
+
+
+def test_a_busy_node_stops_within_the_grace_period(tmp_path):
+    # A stop while the monitor works (analysing, receiving) is still clean.
+    node = NodeProcess('stability_monitor', ros_arguments(), log_dir=tmp_path)
+    sim = NodeProcess('sim_rig', ros_arguments(rate=1000.0), log_dir=tmp_path)
+    try:
+        start = time.monotonic()
+        while 'monitoring session' not in node.output() and time.monotonic() - start < 20:
+            time.sleep(0.05)  # polling a log file, within a deadline
+        assert node.stop(signal.SIGTERM) == 0
+    finally:
+        sim.stop(signal.SIGKILL)
+
+
+@pytest.mark.parametrize('name,arguments,message', [
+    ('commander', {'theta_d': 2.0}, 'theta_d: must lie inside the joint range'),
+    ('commander', {'theta_d': 5.0}, 'theta_d: '),
+    ('commander', {'control__max_tension': 7.5}, 'control.max_tension'),
+    ('sim_rig', {'rate': 'fast'}, "rate: must be of type double, got 'fast' (string)"),
+    ('sim_rig', {'rate': 100}, "rate: must be of type double, got '100' (integer) (write 1.0, "
+                               'not 1)'),
+    ('commander', {'publish_rate': 0.001}, 'publish_rate: must lie in [0.1, 1000] Hz, got 0.001'),
+    ('sim_rig', {'geometry__b1': 0.3}, 'geometry.b1: eq:assum2'),
+    ('sim_rig', {'initial_tensions': [1.0, -2.0]}, 'initial_tensions: must be 2 finite'),
+    ('stability_monitor', {'tolerance': -1.0}, 'tolerance: '),
+    ('commander', {'thetad': 0.3}, 'thetad: unknown parameter: no musculo_ros node has it '
+                                   '(did you mean theta_d?)'),
+    ('sim_rig', {'geometry__LO': 0.3}, 'geometry.LO: unknown parameter'),
+])
+def test_bad_parameters_end_the_node_with_one_line(tmp_path, name, arguments, message):
+    node = NodeProcess(name, ros_arguments(**arguments), log_dir=tmp_path)
+    assert _wait_for_exit(node.process) == 2
+    output = node.output()
+    assert message in output
+    assert 'Traceback' not in output
+    assert len(output.strip().splitlines()) == 1, output
+
+
+@pytest.mark.parametrize('content,message', [
+    (None, 'params_file: cannot read'),
+    ('/**:\n  ros__parameters:\n    theta_d: [1.0\n', 'is not valid YAML'),
+    ('- just a list\n', 'is not a ROS 2 parameter file'),
+    ('/**:\n  parameters:\n    theta_d: 0.3\n', "section '/**' has no ros__parameters"),
+])
+@pytest.mark.parametrize('name', NODES)
+def test_a_bad_parameter_file_ends_the_node_with_one_line(tmp_path, name, content, message):
+    path = tmp_path / 'case.yaml'
+    if content is not None:
+        path.write_text(content)
+    node = NodeProcess(name, ['--ros-args', '--params-file', str(path)], log_dir=tmp_path)
+    assert _wait_for_exit(node.process) == 2
+    output = node.output()
+    assert message in output and str(path) in output
+    assert 'Traceback' not in output
+    assert len(output.strip().splitlines()) == 1, output
+
+
+def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, config_dir):
+    path = tmp_path / 'shared.yaml'
+    path.write_text((config_dir / 'paper_rig_stable.yaml').read_text()
+                    + '    publish_rate: 20.0\n    rate: 200.0\n    tolerance: 0.002\n')
+    node = NodeProcess('commander', ['--ros-args', '--params-file', str(path)],
+                       log_dir=tmp_path)
+    try:
+        start = time.monotonic()
+        while 'theta_d =' not in node.output() and time.monotonic() - start < 20:
+            assert node.process.poll() is None, node.output()
+            time.sleep(0.05)  # polling a log file, within a deadline
+        assert 'theta_d =' in node.output()
+    finally:
+        assert node.stop() == 0

@@ -1,0 +1,116 @@
+"""The architecture, checked: a core free of ROS, importable nodes, light entry points."""
+
+import importlib
+import json
+import pathlib
+import pkgutil
+import subprocess
+import sys
+
+from conftest import REPO
+import musculo_ros
+import musculo_ros.core
+import musculo_ros.nodes
+import musculo_ros.tools
+import pytest
+
+# Top-level names of the ROS Python stack that the core must do without.
+ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
+               'builtin_interfaces', 'rosgraph_msgs')
+CORE_MODULES = ('config', 'convergence', 'dynamics', 'errors', 'model', 'monitor_rules', 'ramp',
+                'stability')
+NODE_MODULES = ('commander', 'entry_points', 'node_support', 'shutdown', 'sim_rig',
+                'stability_monitor', 'topics')
+TOOL_MODULES = ('closed_loop', 'closed_loop_demo', 'stability_report')
+TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
+                       'monitor_rules', 'ramp')
+
+# Run in a fresh interpreter: make the ROS stack unimportable, import every
+# module of musculo_ros.core, then show that the block works on the nodes.
+WITHOUT_ROS = """
+import importlib, json, pkgutil, sys
+
+BLOCKED = {blocked!r}
+
+
+class NoRos:
+    def find_spec(self, name, path=None, target=None):
+        top = name.partition('.')[0]
+        if top.startswith('rclpy') or top in BLOCKED:
+            raise ImportError(f'{{name}} is blocked')
+        return None
+
+
+already = sorted(m for m in sys.modules
+                 if m.partition('.')[0].startswith('rclpy') or m.partition('.')[0] in BLOCKED)
+sys.meta_path.insert(0, NoRos())
+import musculo_ros.core
+imported = []
+for info in pkgutil.walk_packages(musculo_ros.core.__path__, 'musculo_ros.core.'):
+    importlib.import_module(info.name)
+    imported.append(info.name)
+try:
+    import musculo_ros.nodes.topics  # noqa: F401
+    nodes_blocked = False
+except ImportError:
+    nodes_blocked = True
+print(json.dumps({{'already': already, 'imported': imported, 'nodes_blocked': nodes_blocked,
+                  'file': musculo_ros.__file__}}))
+"""
+
+LIGHT = """
+import json, sys
+import musculo_ros.nodes.shutdown, musculo_ros.nodes.entry_points
+heavy = sorted(m for m in sys.modules if m.partition('.')[0] in ('rclpy', 'numpy', 'scipy'))
+print(json.dumps({'heavy': heavy, 'file': musculo_ros.__file__}))
+"""
+
+
+def run_python(code):
+    """Run ``code`` in a fresh interpreter of this environment; return its JSON output."""
+    # Run from / so that the source tree (the current directory of `make test`)
+    # cannot shadow the installed package.
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, cwd='/')
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    # The same musculo_ros as these tests, whichever tree that is.
+    assert pathlib.Path(result['file']).resolve() == pathlib.Path(musculo_ros.__file__).resolve()
+    return result
+
+
+def modules_of(package):
+    return sorted(info.name for info in pkgutil.iter_modules(package.__path__))
+
+
+def test_the_core_imports_without_ros():
+    result = run_python(WITHOUT_ROS.format(blocked=ROS_MODULES))
+    assert result['already'] == []  # nothing of ROS loaded before the block
+    imported = {name.rpartition('.')[2] for name in result['imported']}
+    assert imported == set(modules_of(musculo_ros.core))
+    assert set(CORE_MODULES) <= imported
+    assert result['nodes_blocked'], 'the block let musculo_ros.nodes.topics import ROS'
+
+
+def test_the_packages_hold_the_modules_of_the_layout():
+    assert set(CORE_MODULES) <= set(modules_of(musculo_ros.core))
+    assert set(NODE_MODULES) <= set(modules_of(musculo_ros.nodes))
+    assert set(TOOL_MODULES) <= set(modules_of(musculo_ros.tools))
+
+
+@pytest.mark.parametrize('name', [f'musculo_ros.nodes.{m}' for m in modules_of(musculo_ros.nodes)]
+                         + [f'musculo_ros.tools.{m}' for m in modules_of(musculo_ros.tools)])
+def test_every_node_and_tool_module_imports(name):
+    module = importlib.import_module(name)
+    assert module.__doc__
+
+
+def test_the_entry_points_stay_light():
+    # The stop handlers go in before rclpy, numpy and scipy load.
+    assert run_python(LIGHT)['heavy'] == []
+
+
+@pytest.mark.parametrize('module', TESTED_CORE_MODULES)
+def test_core_modules_have_their_test_files(module):
+    assert module in modules_of(musculo_ros.core)
+    assert (REPO / 'test' / f'test_{module}.py').is_file()

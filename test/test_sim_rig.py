@@ -1,0 +1,152 @@
+"""``sim_rig``: in process where DDS is not the point, over DDS where it is."""
+
+import math
+import time
+
+from conftest import DEADLINE, Inbox, PAPER_CASES
+from musculo_ros.core.model import internal_force, joint_torque
+from musculo_ros.nodes import topics
+from musculo_ros.nodes.sim_rig import SimRig
+from musculo_ros.tools.closed_loop import NodeProcess, Observer, ros_arguments
+import numpy as np
+import pytest
+import rclpy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from test_dynamics import reference_solution
+
+
+def _sim(in_process, **parameters):
+    """Start SimRig in process with a probe that publishes setpoints and reads states."""
+    sim = in_process.node(SimRig, **parameters)
+    probe = in_process.probe()
+    states = Inbox(probe, JointState, topics.JOINT_STATES, topics.JOINT_STATES_QOS)
+    setpoints = probe.create_publisher(Float64MultiArray, topics.TENSION_SETPOINTS,
+                                       topics.SETPOINTS_QOS)
+    assert in_process.spin_until(lambda: len(states) > 0
+                                 and setpoints.get_subscription_count() > 0)
+    return sim, states, setpoints
+
+
+def _joint(message):
+    return topics.parse_joint_state(message, 'joint1')
+
+
+def test_malformed_and_over_limit_setpoints_are_dropped_and_the_rig_keeps_working(
+        in_process, capfd):
+    _, states, setpoints = _sim(in_process, theta0=0.1, rate=200.0)
+    bad = [[1.0], [1.0, 2.0, 3.0], [math.nan, 1.0], [1.0, -2.0], [math.inf, 1.0],
+           [1e9, 1e9], [7.84, 20.5]]  # the last two above control.max_tension (20 N)
+    for data in bad:
+        setpoints.publish(Float64MultiArray(data=data))
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 100)
+    assert _joint(states.last).theta == 0.1  # limp and at rest: nothing was applied
+    assert _joint(states.last).effort == 0.0
+    # And it keeps working: a good setpoint moves the rig.
+    setpoints.publish(topics.setpoint_message([7.84, 7.0]))
+    assert in_process.spin_until(lambda: _joint(states.last).theta != 0.1)
+    output = capfd.readouterr().err
+    assert 'dropped a setpoint on /tension_setpoints: data' in output
+    # Throttled: a burst of bad messages gives one warning, not one each.
+    assert output.count('dropped a setpoint') < len(bad)
+
+
+def test_over_limit_warning_names_max_tension(in_process, capfd):
+    _, states, setpoints = _sim(in_process, rate=100.0)
+    setpoints.publish(topics.setpoint_message([1e9, 1e9]))
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 20)
+    assert 'exceeds control.max_tension (20 N)' in capfd.readouterr().err
+    assert _joint(states.last).effort == 0.0
+
+
+def test_samples_lie_on_the_grid_and_a_late_tick_catches_up(in_process):
+    sim, states, _ = _sim(in_process, publish_clock=True, rate=200.0)
+    count = len(states)
+    # The executor does not run for a while (a stalled process): the sim owes samples.
+    stalled_until = time.monotonic() + 0.3
+    while time.monotonic() < stalled_until:
+        pass
+    assert in_process.spin_until(lambda: len(states) > count + 150)
+    stamps = np.array([_joint(m).t for m in states.messages])
+    # Every sample k / rate, none missing and none twice, across the stall too.
+    k = np.round(stamps * 200.0)
+    assert np.all(np.abs(stamps * 200.0 - k) < 1e-6)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+
+
+def test_clock_is_bounded_and_never_ahead_of_the_samples(in_process):
+    sim = in_process.node(SimRig, publish_clock=True, rate=500.0, clock_rate=20.0)
+    probe = in_process.probe()
+    states = Inbox(probe, JointState, topics.JOINT_STATES, topics.JOINT_STATES_QOS)
+    clocks = Inbox(probe, Clock, topics.CLOCK, topics.CLOCK_QOS)
+    assert in_process.spin_until(lambda: len(clocks) > 0)
+    start, first = time.monotonic(), len(clocks)
+    assert in_process.spin_until(lambda: len(clocks) >= first + 10)
+    elapsed = time.monotonic() - start
+    # At most clock_rate a second of wall time (plus the one in flight), against
+    # 500 joint states a second.
+    assert len(clocks) - first <= 20.0 * elapsed + 2
+    # Each /clock carries the stamp of a sample published (its joint state may
+    # be taken after it: two subscriptions).
+    clock_times = [topics.seconds(m.clock) for m in clocks.messages]
+    assert in_process.spin_until(lambda: _joint(states.last).t >= clock_times[-1])
+    sample_times = {round(_joint(m).t * 500.0) for m in states.messages}
+    assert all(round(t * 500.0) in sample_times for t in clock_times)
+    assert sim.sim_time() >= clock_times[-1]
+
+
+def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, paper_config):
+    config = paper_config('paper_rig_stable')
+    _, states, setpoints = _sim(in_process, publish_clock=True, rate=200.0)
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    setpoints.publish(topics.setpoint_message(forces))
+    assert in_process.spin_until(lambda: _joint(states.last).effort != 0.0)
+    samples = [_joint(m) for m in states.messages]
+    first = next(i for i, s in enumerate(samples) if s.effort != 0.0)
+    # Before: limp. From the first loaded sample on: the commanded torque at each angle.
+    assert all(s.effort == 0.0 for s in samples[:first])
+    for s in samples[first:]:
+        assert s.effort == pytest.approx(float(joint_torque(config.geometry, s.theta, forces)),
+                                         abs=1e-12)
+
+
+@pytest.fixture
+def observer():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Observer(context=context)
+    yield node
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize('case', PAPER_CASES)
+def test_published_angle_over_dds_matches_the_reference(observer, paper_config, config_dir,
+                                                        tmp_path, case):
+    # What a subscriber in another process receives, against an independent solution.
+    config = paper_config(case)
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    sim = NodeProcess('sim_rig', ros_arguments(
+        config_dir / f'{case}.yaml', publish_clock=True, real_time_factor=5.0, rate=100.0,
+        initial_tensions=[float(f) for f in forces]), log_dir=tmp_path)
+    # Whatever part of the first 20 s the observer hears (discovery takes the
+    # first samples), at least 5 s of it, contact included for the unstable cases.
+    horizon = 20.0
+    try:
+        assert observer.spin_until(lambda: len(observer.trajectory) >= 500
+                                   and observer.trajectory[-1][0] >= horizon, DEADLINE * 3)
+    finally:
+        assert sim.stop() == 0
+    stamps, positions = np.array([(t, p) for t, p, _, _ in observer.trajectory
+                                  if t <= horizon]).T
+    assert stamps[-1] - stamps[0] >= 5.0
+    reference = reference_solution(config, [(0.0, forces)], horizon)
+    assert np.max(np.abs(positions - reference(stamps))) < 1e-6
+    # Stamps are simulated time on the 10 ms grid, in order.
+    assert np.all(np.diff(stamps) > 0)
+    assert np.all(np.abs(stamps * 100.0 - np.round(stamps * 100.0)) < 1e-6)
+    if case.endswith('unstable'):
+        assert np.any(positions < config.dynamics.theta_min)  # contact was exercised
