@@ -39,10 +39,16 @@ demo: build
 report: build
 	$(IN_INSTALL) for case in config/paper_*.yaml; do install/musculo_ros/lib/musculo_ros/stability_report --params-file $$case; echo; done
 
+# Each benchmark updates its own section of bench/results.json (machine, date, figures);
+# bench/readme_tables.py prints the README's speed tables from that file.
 bench: build
 	$(IN_INSTALL) python bench/bench_model.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} python bench/bench_sim_rig.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} \
+	    python bench/bench_closed_loop_load.py
+	$(IN_INSTALL) python bench/readme_tables.py
 
 # Not part of `make test`: the demo and the DDS tests many times, alone and beside
 # a CPU hog, into log/soak-<date>/ (settings: see the header of scripts/soak.sh).

@@ -1,6 +1,10 @@
 """The eq:peq integrator against an independent tight-tolerance reference."""
 
-from conftest import PAPER_CASES
+import functools
+from time import monotonic
+
+from conftest import PAPER_CASES, REPO
+from musculo_ros.core.config import config_from_file, config_from_parameters
 from musculo_ros.core.dynamics import PenalisedRig, penalty_torque
 from musculo_ros.core.model import internal_force, potential_slope
 import numpy as np
@@ -81,11 +85,27 @@ def _jittered_times(t_end, rate, seed):
     return times[times < t_end]
 
 
+# How far the cached step responses reach (s).
+STEP_HORIZON = 20.0
+
+
+@functools.lru_cache(maxsize=None)
+def step_reference(case):
+    """
+    Return the reference solution of a paper case under v(theta_d) from t = 0.
+
+    Over STEP_HORIZON seconds; cached, since the node tests compare with it too.
+    """
+    config = config_from_file(str(REPO / 'config' / f'{case}.yaml'))
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    return reference_solution(config, [(0.0, forces)], STEP_HORIZON)
+
+
 @pytest.mark.parametrize('case', PAPER_CASES)
 def test_matches_reference_over_ten_seconds(paper_config, case):
     config = paper_config(case)
     forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    reference = reference_solution(config, [(0.0, forces)], 10.0)
+    reference = step_reference(case)
     times = _jittered_times(10.0, 500.0, seed=1)
     rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
     rig.set_tensions(forces)
@@ -149,3 +169,21 @@ def test_penalty_pushes_back_beyond_the_limits(paper_config):
     assert penalty_torque(dyn, dyn.theta_max + 1e-3) == pytest.approx(1e-3 / dyn.penalty_epsilon)
     assert penalty_torque(dyn, dyn.theta_min - 2e-3) == pytest.approx(-2e-3 / dyn.penalty_epsilon)
     assert penalty_torque(dyn, 0.5 * (dyn.theta_min + dyn.theta_max)) == 0.0
+
+
+def test_a_deadline_stops_the_integration_of_a_stiff_rig_and_it_goes_on_later(paper_config):
+    # A penalty a million times stiffer than the paper's, and the link thrown
+    # into it: DOP853 needs tiny steps. With a deadline already past, advance
+    # gives up after one step and keeps its state; without one it gets there,
+    # continuing from where it stopped, to the same result.
+    values = paper_config('paper_sim_stable').as_parameters()
+    values.update({'dynamics.penalty_epsilon': 1e-9, 'omega0': 20.0,
+                   'theta0': values['dynamics.theta_max']})
+    config = config_from_parameters(values)
+    start = (config.theta0, config.omega0)
+    rig = PenalisedRig(config.geometry, config.dynamics, *start)
+    assert rig.advance(1.0, deadline=monotonic() - 1.0) is None
+    assert rig.steps == 1 and rig.time == 0.0 and rig.state() == start
+    reference = PenalisedRig(config.geometry, config.dynamics, *start)
+    assert rig.advance(0.01) == reference.advance(0.01)
+    assert reference.steps > 1  # so the deadline did cut the integration short

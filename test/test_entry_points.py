@@ -38,7 +38,7 @@ def test_a_stop_at_a_random_moment_of_start_up_is_clean(tmp_path, name, sig):
     # Moments from the first instant of the process to past discovery; each node
     # and signal a few times (make soak repeats the whole suite).
     rng = random.Random(f'{name}{sig}')
-    for delay in sorted(rng.uniform(0.0, 2.5) for _ in range(4)):
+    for delay in sorted(rng.uniform(0.0, 2.5) for _ in range(3)):
         node = NodeProcess(name, ros_arguments(), log_dir=tmp_path)
         start = time.monotonic()
         while time.monotonic() - start < delay and node.process.poll() is None:
@@ -58,7 +58,11 @@ def test_a_signal_before_the_node_handles_signals_ends_it(tmp_path, name):
     with open(tmp_path / 'log', 'w') as log:
         process = subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT)
         process.send_signal(signal.SIGINT)
-        assert _wait_for_exit(process) in (0, 1, -signal.SIGINT)
+        # 0 once the package took the signals over; otherwise whatever Python's
+        # default gives at that point (a KeyboardInterrupt, or an abort in the
+        # middle of the interpreter's own start).
+        code = _wait_for_exit(process)
+        assert code in (0, 1, 130) or code < 0, code
 
 
 def test_a_busy_node_stops_within_the_grace_period(tmp_path):

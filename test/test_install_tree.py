@@ -57,7 +57,26 @@ def test_sim_launch_file_starts_installed_executables_with_installed_config():
         assert node['package'].value == 'musculo_ros'
         executable(node['executable'].value)
     assert _launch_arguments(path) == {'params_file', 'theta_d', 'use_sim_time'}
-    text = path.read_text()
-    assert "'paper_rig_stable.yaml'" in text
-    assert (pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
-            / 'paper_rig_stable.yaml').is_file()
+    # The default parameter file: evaluate the expression the launch file gives
+    # for it (with the real ament index) and check the path it resolves to.
+    default = _default_of(path, 'params_file')
+    resolved = pathlib.Path(eval(compile(ast.Expression(default), str(path), 'eval'),
+                                 {'os': os, 'get_package_share_directory':
+                                  get_package_share_directory}))
+    assert resolved == (pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
+                        / 'paper_rig_stable.yaml')
+    assert resolved.is_file()
+
+
+def _default_of(path, argument):
+    """Return the expression of ``argument``'s default_value, through one assignment."""
+    tree = ast.parse(path.read_text())
+    assignments = {target.id: node.value for node in ast.walk(tree)
+                   if isinstance(node, ast.Assign) for target in node.targets
+                   if isinstance(target, ast.Name)}
+    for call in ast.walk(tree):
+        if (isinstance(call, ast.Call) and getattr(call.func, 'id', None) ==
+                'DeclareLaunchArgument' and call.args[0].value == argument):
+            value = next(kw.value for kw in call.keywords if kw.arg == 'default_value')
+            return assignments[value.id] if isinstance(value, ast.Name) else value
+    raise AssertionError(f'no DeclareLaunchArgument {argument!r} in {path}')

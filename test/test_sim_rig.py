@@ -3,7 +3,7 @@
 import math
 import time
 
-from conftest import DEADLINE, Inbox, PAPER_CASES
+from conftest import DEADLINE, Inbox
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.sim_rig import SimRig
@@ -14,7 +14,7 @@ import rclpy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from test_dynamics import reference_solution
+from test_dynamics import STEP_HORIZON, step_reference
 
 
 def _sim(in_process, **parameters):
@@ -123,10 +123,12 @@ def observer():
     rclpy.shutdown(context=context)
 
 
-@pytest.mark.parametrize('case', PAPER_CASES)
+@pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_rig_unstable'])
 def test_published_angle_over_dds_matches_the_reference(observer, paper_config, config_dir,
                                                         tmp_path, case):
-    # What a subscriber in another process receives, against an independent solution.
+    # What a subscriber in another process receives, against an independent
+    # solution: a case that converges and one that ends in contact with a limit
+    # (test_dynamics compares all four in process).
     config = paper_config(case)
     forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
     sim = NodeProcess('sim_rig', ros_arguments(
@@ -134,7 +136,7 @@ def test_published_angle_over_dds_matches_the_reference(observer, paper_config, 
         initial_tensions=[float(f) for f in forces]), log_dir=tmp_path)
     # Whatever part of the first 20 s the observer hears (discovery takes the
     # first samples), at least 5 s of it, contact included for the unstable cases.
-    horizon = 20.0
+    horizon = STEP_HORIZON
     try:
         assert observer.spin_until(lambda: len(observer.trajectory) >= 500
                                    and observer.trajectory[-1][0] >= horizon, DEADLINE * 3)
@@ -143,7 +145,7 @@ def test_published_angle_over_dds_matches_the_reference(observer, paper_config, 
     stamps, positions = np.array([(t, p) for t, p, _, _ in observer.trajectory
                                   if t <= horizon]).T
     assert stamps[-1] - stamps[0] >= 5.0
-    reference = reference_solution(config, [(0.0, forces)], horizon)
+    reference = step_reference(case)
     assert np.max(np.abs(positions - reference(stamps))) < 1e-6
     # Stamps are simulated time on the 10 ms grid, in order.
     assert np.all(np.diff(stamps) > 0)
