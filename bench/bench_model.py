@@ -1,23 +1,32 @@
 """
 Time the vectorised model and the stability report; print the figures.
 
-    python bench/bench_model.py
+    python bench/bench_model.py [--results bench/results.json]
 
 Run inside the install tree (``make bench`` does). Figures are the best of
-several repetitions, in wall-clock time, on this machine.
+several repetitions, in wall-clock time, on this machine. They are also
+written, with the machine and the date, to section ``model`` of the
+results file (see ``bench/results.py``).
 """
 
+import argparse
 import os
 import subprocess
 import sys
 import time
 
-from machine import machine
+from machine import (load_average, machine, machine_info, other_cpu_seconds,
+                     process_cpu_seconds, utc_now)
 from musculo_ros.core.config import config_from_parameters
 from musculo_ros.core.model import internal_force, stiffness
 from musculo_ros.core.stability import analyse
 from musculo_ros.tools.closed_loop import executable_path
 import numpy as np
+from results import DEFAULT_PATH, write_section
+
+REPEATS = 5  # best of, for every figure but analyse()
+ANALYSE_REPEATS = 20
+ANGLES = 1_000_000
 
 
 def best_of(repeats, function):
@@ -30,24 +39,47 @@ def best_of(repeats, function):
     return min(timings)
 
 
-def main():
+def main(argv=None):
+    """Run the benchmark, print its figures and write them; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--results', default=DEFAULT_PATH,
+                        help='results file to update (default bench/results.json)')
+    args = parser.parse_args(argv)
+    section = {'machine': machine_info(), 'date': utc_now(),
+               'load_average_at_start': load_average(),
+               'settings': {'repeats': REPEATS, 'analyse_repeats': ANALYSE_REPEATS,
+                            'angles': ANGLES, 'case': 'the parameter defaults',
+                            'stability_report_params_file': 'config/paper_rig_stable.yaml'}}
+    wall, snapshot = time.monotonic(), process_cpu_seconds()
     config = config_from_parameters({})
-    theta = np.linspace(-np.pi / 4, np.pi, 1_000_000)
+    theta = np.linspace(-np.pi / 4, np.pi, ANGLES)
     forces = internal_force(config.geometry, config.theta_d, 7.84)
-    jac = best_of(5, lambda: config.geometry.moment_arms(theta))
-    curvature = best_of(5, lambda: stiffness(config.geometry, theta, forces))
-    both = best_of(5, lambda: config.geometry.segment_length_derivatives(theta))
-    analysis = best_of(20, lambda: analyse(config))
+    jac = best_of(REPEATS, lambda: config.geometry.moment_arms(theta))
+    curvature = best_of(REPEATS, lambda: stiffness(config.geometry, theta, forces))
+    both = best_of(REPEATS, lambda: config.geometry.segment_length_derivatives(theta))
+    analysis = best_of(ANALYSE_REPEATS, lambda: analyse(config))
     params = os.path.join(os.path.dirname(__file__), '..', 'config', 'paper_rig_stable.yaml')
-    report = best_of(5, lambda: subprocess.run(
+    report = best_of(REPEATS, lambda: subprocess.run(
         [executable_path('stability_report'), '--params-file', params, '--json'],
         check=True, capture_output=True))
+    wall = time.monotonic() - wall
+    others = other_cpu_seconds(snapshot, process_cpu_seconds(), {os.getpid()})
     print(f'machine: {machine()}')
     print(f'J(theta) on 10^6 angles            {jac * 1e3:8.1f} ms')
     print(f"P''(theta) on 10^6 angles          {curvature * 1e3:8.1f} ms")
     print(f'q, dq, d2q (4 segments) on 10^6     {both * 1e3:8.1f} ms')
     print(f'analyse() one case, with stable set {analysis * 1e3:8.1f} ms')
     print(f'stability_report process, end to end {report * 1e3:7.1f} ms')
+    section.update({
+        'jacobian_1e6_ms': jac * 1e3,
+        'stiffness_1e6_ms': curvature * 1e3,
+        'segment_length_derivatives_1e6_ms': both * 1e3,
+        'analyse_one_case_ms': analysis * 1e3,
+        'stability_report_process_ms': report * 1e3,
+        # CPU time of the other processes meanwhile: was the machine quiet?
+        'cpu_others_percent_of_core': 100 * others / wall,
+    })
+    print(f'figures written to {write_section("model", section, args.results)} (model)')
     return 0
 
 

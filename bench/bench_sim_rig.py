@@ -1,7 +1,7 @@
 """
 Time ``sim_rig`` over DDS: publish rate, period jitter, clock accuracy, latency.
 
-    python bench/bench_sim_rig.py [--duration 30] [--rate 1000]
+    python bench/bench_sim_rig.py [--duration 30] [--rate 1000] [--results FILE]
 
 Run inside the install tree. Starts the installed ``sim_rig`` as its own
 process (``real_time_factor`` 1, stamps on the wall clock) and listens to
@@ -13,6 +13,10 @@ The rig's effort is the muscle torque -<J(theta), F>: it changes with every
 sample while the joint moves, so a joint state reflects a new setpoint when
 its effort differs from the torque the previous setpoint gives at that
 sample's angle, not merely from the previous sample's effort.
+
+The figures are also written, with the machine and the date, to section
+``sim_rig`` of the results file (``bench/results.json``, see
+``bench/results.py``).
 """
 
 import argparse
@@ -20,7 +24,8 @@ import os
 import sys
 import time
 
-from machine import machine
+from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
+                     process_cpu_seconds, utc_now)
 from musculo_ros.core.config import config_from_parameters
 from musculo_ros.core.model import potential_slope
 from musculo_ros.nodes.topics import setpoint_message
@@ -29,6 +34,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from results import DEFAULT_PATH, write_section
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -42,6 +48,11 @@ DISCOVERY_MESSAGES = 10
 
 # Columns of Recorder.records.
 MONO, WALL, STAMP, SOURCE, RECEIVED, SEQUENCE, POSITION, EFFORT = range(8)
+# The intervals reported: key in the results file, column; title in the table.
+INTERVALS = (('header_stamps', STAMP), ('dds_write', SOURCE), ('dds_receive', RECEIVED),
+             ('callback_receipt', MONO))
+INTERVAL_TITLES = {'header_stamps': 'header stamps', 'dds_write': 'DDS write (source)',
+                   'dds_receive': 'DDS receive', 'callback_receipt': 'callback receipt'}
 
 
 class Recorder(Node):
@@ -80,13 +91,6 @@ class Recorder(Node):
         self.executor_.remove_node(self)
         self.executor_.shutdown()
         self.destroy_node()
-
-
-def cpu_seconds(pid):
-    """Return the user + system CPU seconds used so far by process ``pid``."""
-    with open(f'/proc/{pid}/stat') as stat:
-        fields = stat.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def spread(values, scale):
@@ -216,9 +220,9 @@ def print_timing(title, figures, period, cpu):
     print(f'  rate by receipt      {figures["rate_receipt"]:10.2f} Hz')
     print(f'  {"interval (us)":<22}{"p50":>9}{"p99":>9}{"max":>10}'
           f'{"gaps>2T":>9}')
-    for name, column in (('header stamps', STAMP), ('DDS write (source)', SOURCE),
-                         ('DDS receive', RECEIVED), ('callback receipt', MONO)):
+    for name, column in INTERVALS:
         p50, p99, top = spread(figures['intervals'][column], 1e6)
+        name = INTERVAL_TITLES[name]
         print(f'  {name:<22}{p50:9.1f}{p99:9.1f}{top:10.1f}{figures["gaps"][column]:9d}')
     start, end = figures['offset']
     per_minute = (end - start) / figures['minutes']
@@ -229,6 +233,66 @@ def print_timing(title, figures, period, cpu):
     start, end = figures['source_offset']
     print(f'  stamp - DDS write    start {start:+.3f} ms, end {end:+.3f} ms, '
           f'drift {(end - start) / figures["minutes"]:+.4f} ms/min')
+
+
+def timing_section(figures, period, cpu):
+    """
+    Return the figures of one phase for the results file, units in the key names.
+
+    ``cpu`` is the load of sim_rig, of this process and of all others, in
+    cores.
+    """
+    intervals = {}
+    for name, column in INTERVALS:
+        p50, p99, top = spread(figures['intervals'][column], 1e6)
+        intervals[name] = {'p50_us': p50, 'p99_us': p99, 'max_us': top,
+                           'gaps_over_2_periods': figures['gaps'][column]}
+    stamp_intervals = figures['intervals'][STAMP]
+    start, end = figures['offset']
+    source_start, source_end = figures['source_offset']
+    return {
+        'span_s': figures['span'],
+        'joint_states_received': figures['count'],
+        'joint_states_expected': int(round(figures['span'] / period)) + 1,
+        'publisher_sequence_span': figures['published'],
+        'lost_in_transport': figures['published'] - figures['count'],
+        'rate_by_stamps_hz': figures['rate_stamps'],
+        'rate_by_receipt_hz': figures['rate_receipt'],
+        'stamp_interval_max_deviation_us': (
+            float(np.max(np.abs(stamp_intervals - period))) * 1e6
+            if len(stamp_intervals) else None),
+        'intervals': intervals,
+        'real_time_factor_steady_clock': figures['rtf'],
+        'real_time_factor_system_clock': figures['rtf_wall'],
+        'stamp_minus_receipt_start_ms': start,
+        'stamp_minus_receipt_end_ms': end,
+        'stamp_minus_receipt_drift_ms_per_min': (end - start) / figures['minutes'],
+        'stamp_minus_dds_write_start_ms': source_start,
+        'stamp_minus_dds_write_end_ms': source_end,
+        'stamp_minus_dds_write_drift_ms_per_min': (source_end - source_start)
+        / figures['minutes'],
+        'cpu_sim_rig_percent_of_core': 100 * cpu[0],
+        'cpu_bench_percent_of_core': 100 * cpu[1],
+        # CPU time of the other processes meanwhile: was the machine quiet?
+        'cpu_others_percent_of_core': 100 * cpu[2],
+    }
+
+
+def latency_section(results, callback, middleware, naive, unexplained):
+    """Return the end-to-end latency figures for the results file."""
+    section = {
+        'setpoints': len(results),
+        'setpoint_spacing_ms': SETPOINT_SPACING * 1e3,
+        'not_shown_within_timeout': sum(r['record'] is None for r in results),
+        'timeout_s': SETPOINT_TIMEOUT,
+        'samples_matching_neither_setpoint': unexplained,
+    }
+    for name, values in (('publish_to_callback', callback),
+                         ('publish_to_dds_receive', middleware),
+                         ('naive_effort_change', naive)):
+        p50, p99, top = spread(values, 1e3)
+        section[name] = {'p50_ms': p50, 'p99_ms': p99, 'max_ms': top}
+    return section
 
 
 def print_latency(results, callback, middleware, naive, unexplained):
@@ -252,7 +316,14 @@ def main(argv=None):
                         help='seconds of joint states to record (default 30)')
     parser.add_argument('--rate', type=float, default=1000.0,
                         help='sim_rig publish rate in Hz (default 1000)')
+    parser.add_argument('--results', default=DEFAULT_PATH,
+                        help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    section = {'machine': machine_info(), 'date': utc_now(),
+               'load_average_at_start': load_average(),
+               'settings': {'duration_s': args.duration, 'rate_hz': args.rate,
+                            'real_time_factor': 1.0, 'stamps': 'wall clock',
+                            'subscribers': 1, 'transport': 'loopback DDS, another process'}}
     period = 1.0 / args.rate
     geometry = config_from_parameters({}).geometry  # sim_rig runs on the defaults
     launched = time.monotonic_ns()
@@ -265,23 +336,28 @@ def main(argv=None):
         recorder.spin_until(lambda: len(records) >= DISCOVERY_MESSAGES, DISCOVERY_TIMEOUT,
                             process)
         discovery = (records[0][MONO] - launched) * 1e-9
+        ours = {os.getpid(), process.process.pid}
         start, cpu_start = len(records), cpu_seconds(process.process.pid)
-        bench_start = time.process_time()
+        bench_start, snapshot = time.process_time(), process_cpu_seconds()
         end_time = time.monotonic() + args.duration
         recorder.spin_until(lambda: time.monotonic() >= end_time, args.duration + 10.0,
                             process)
         steady = records[start:]
         cpu_steady = ((cpu_seconds(process.process.pid) - cpu_start) / args.duration,
-                      (time.process_time() - bench_start) / args.duration)
+                      (time.process_time() - bench_start) / args.duration,
+                      other_cpu_seconds(snapshot, process_cpu_seconds(), ours)
+                      / args.duration)
         recorder.spin_until(lambda: recorder.setpoints.get_subscription_count() > 0,
                             DISCOVERY_TIMEOUT, process)
         start, cpu_start = len(records), cpu_seconds(process.process.pid)
         phase_start, bench_start = time.monotonic(), time.process_time()
+        snapshot = process_cpu_seconds()
         results = measure_latency(recorder, process, geometry)
         moving = records[start:]
         phase = time.monotonic() - phase_start
         cpu_moving = ((cpu_seconds(process.process.pid) - cpu_start) / phase,
-                      (time.process_time() - bench_start) / phase)
+                      (time.process_time() - bench_start) / phase,
+                      other_cpu_seconds(snapshot, process_cpu_seconds(), ours) / phase)
         for result in results:
             result['first'] -= start
         figures = latency_figures(moving, results, geometry)
@@ -296,10 +372,19 @@ def main(argv=None):
     print(f'machine: {machine()}')
     print(f'sim_rig at {args.rate:g} Hz, real-time factor 1, stamps on the wall clock; '
           f'first joint state {discovery:.2f} s after start')
-    print_timing('steady (rig limp at rest)', timing(steady, period), period, cpu_steady)
-    print_timing('while moving (latency phase)', timing(moving, period), period, cpu_moving)
+    steady_figures, moving_figures = timing(steady, period), timing(moving, period)
+    print_timing('steady (rig limp at rest)', steady_figures, period, cpu_steady)
+    print_timing('while moving (latency phase)', moving_figures, period, cpu_moving)
     print_latency(results, *figures)
     print(f'sim_rig stopped with SIGINT, exit status {status}')
+    section.update({
+        'first_joint_state_after_start_s': discovery,
+        'steady': timing_section(steady_figures, period, cpu_steady),
+        'moving': timing_section(moving_figures, period, cpu_moving),
+        'latency': latency_section(results, *figures),
+        'sim_rig_exit_status': status,
+    })
+    print(f'figures written to {write_section("sim_rig", section, args.results)} (sim_rig)')
     return 0
 
 

@@ -1,17 +1,135 @@
-"""Describe the machine a benchmark ran on, for the figures it prints."""
+"""Describe the machine a benchmark ran on, and the CPU time its processes use."""
 
+import datetime
+import importlib.metadata
 import os
 import platform
+import subprocess
+
+# Distributions whose versions go with the figures: (key, names to try in order).
+# rclpy comes as the PyPI wheel ros-jazzy-rclpy, whose version is the wheel's;
+# the rclpy metadata it installs carries the version of rclpy itself.
+_VERSIONS = (('rclpy', ('rclpy', 'ros-rclpy', 'ros-jazzy-rclpy')),
+             ('rclpy_wheel', ('ros-jazzy-rclpy',)),
+             ('numpy', ('numpy',)),
+             ('scipy', ('scipy',)))
+_REPOSITORY = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+
+
+def cpu_model():
+    """Return the CPU model name from /proc/cpuinfo, or 'unknown CPU'."""
+    try:
+        with open('/proc/cpuinfo') as cpuinfo:
+            return next(line.split(':', 1)[1].strip() for line in cpuinfo
+                        if line.startswith('model name'))
+    except (OSError, StopIteration):
+        return 'unknown CPU'
 
 
 def machine():
     """Return a one-line description of this machine."""
-    model = 'unknown CPU'
-    try:
-        with open('/proc/cpuinfo') as cpuinfo:
-            model = next(line.split(':', 1)[1].strip() for line in cpuinfo
-                         if line.startswith('model name'))
-    except (OSError, StopIteration):
-        pass
-    return (f'nproc {len(os.sched_getaffinity(0))}, {model}, '
+    return (f'nproc {len(os.sched_getaffinity(0))}, {cpu_model()}, '
             f'Python {platform.python_version()}')
+
+
+def _version(names):
+    for name in names:
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return None
+
+
+def _rmw():
+    try:
+        from rclpy.utilities import get_rmw_implementation_identifier
+        return get_rmw_implementation_identifier()
+    except Exception:  # noqa: B902 - any failure only leaves the field empty
+        return os.environ.get('RMW_IMPLEMENTATION')
+
+
+def _git(*args):
+    try:
+        result = subprocess.run(['git', '-C', _REPOSITORY, *args], capture_output=True,
+                                text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return result.stdout.strip() if result.returncode == 0 else None
+
+
+def machine_info():
+    """
+    Return what the figures were measured on, as a dict for the results file.
+
+    The machine (``nproc``: the CPUs this process may run on, the CPU model,
+    the kernel), the software (Python, rclpy and its middleware, numpy,
+    scipy) and the source tree (commit, and whether files differed from it).
+    """
+    info = {
+        'nproc': len(os.sched_getaffinity(0)),
+        'cpu_model': cpu_model(),
+        'kernel': platform.release(),
+        'python': platform.python_version(),
+    }
+    for key, names in _VERSIONS:
+        info[key] = _version(names)
+    info['rmw'] = _rmw()
+    commit = _git('rev-parse', 'HEAD')
+    status = _git('status', '--porcelain', '--untracked-files=no')
+    info['commit'] = commit
+    info['uncommitted_changes'] = None if status is None else bool(status)
+    return info
+
+
+def utc_now():
+    """Return the current time as an ISO 8601 string in UTC, to the second."""
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
+
+
+def load_average():
+    """Return the 1, 5 and 15 minute load averages, rounded to 0.01."""
+    return [round(value, 2) for value in os.getloadavg()]
+
+
+def cpu_seconds(pid):
+    """Return the user + system CPU seconds used so far by process ``pid``, all threads."""
+    with open(f'/proc/{pid}/stat') as stat:
+        fields = stat.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def process_cpu_seconds():
+    """
+    Return ``{(pid, start time): CPU seconds}`` of every process now running.
+
+    The CPU seconds are user + system time, all threads, with those of the
+    children the process has reaped. Per-process times are exact (the
+    scheduler's run time); ``/proc/stat``, sampled at the timer tick, is not
+    for nodes that wake at a fixed rate: on a 2-core virtual machine it showed
+    the machine all but idle while sim_rig alone used over half a core.
+    """
+    tick = os.sysconf('SC_CLK_TCK')
+    found = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/stat') as stat:
+                fields = stat.read().rsplit(')', 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        found[(int(entry), fields[19])] = sum(int(value) for value in fields[11:15]) / tick
+    return found
+
+
+def other_cpu_seconds(before, after, exclude):
+    """
+    Return the CPU seconds the processes not in ``exclude`` (pids) used between two snapshots.
+
+    ``before`` and ``after`` are :func:`process_cpu_seconds` results; only
+    processes running at both count (a short one that started and ended
+    between them shows in its parent, once reaped).
+    """
+    return sum(after[key] - seconds for key, seconds in before.items()
+               if key in after and key[0] not in exclude)

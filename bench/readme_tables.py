@@ -1,0 +1,218 @@
+"""
+Print the README's speed tables, in Markdown, from the benchmarks' results file.
+
+    python bench/readme_tables.py [bench/results.json]
+
+Each section of the file (written by ``bench/bench_model.py``,
+``bench/bench_sim_rig.py`` and ``bench/bench_closed_loop_load.py``) gives
+one table, under a line naming the benchmark, the machine and the date of
+the measurement. A section that is missing is left out with a note on
+stderr, as is a warning for a run shorter than the benchmark's default
+or on a machine where other processes were busy meanwhile. Needs no ROS: it only
+reads the file.
+"""
+
+import argparse
+import sys
+
+from results import DEFAULT_PATH, read_results
+
+# Settings below which a run is only a check, not a figure for the README.
+FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0)}
+# Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
+BUSY_OTHERS = 10.0
+CONFIGURATION_TITLES = {
+    'a': 'the demo now',
+    'b': 'close to the old demo',
+    'c': 'the old tests',
+}
+
+
+def number(value, digits=3):
+    """Return ``value`` with ``digits`` significant digits (at least its integer part)."""
+    if value is None:
+        return 'n/a'
+    if abs(value) >= 10 ** digits:
+        return f'{value:.0f}'
+    return f'{value:#.{digits}g}'.rstrip('.')
+
+
+def spread_ms(figures, scale=1e-3, key='us'):
+    """Return 'p50 x ms, p99 y ms, max z ms' of a ``{p50_<key>, p99_<key>, max_<key>}`` dict."""
+    return ', '.join(f'{name} {number(figures[f"{name}_{key}"] * scale)} ms'
+                     for name in ('p50', 'p99', 'max'))
+
+
+def machine_line(section):
+    """Return the machine and date of a section, in words."""
+    info = section['machine']
+    software = [f'Python {info["python"]}']
+    if info.get('rclpy'):
+        rmw = f' ({info["rmw"]})' if info.get('rmw') else ''
+        software.append(f'rclpy {info["rclpy"]}{rmw}')
+    software += [f'{name} {info[name]}' for name in ('numpy', 'scipy') if info.get(name)]
+    date = section['date'].replace('T', ' ').replace('+00:00', ' UTC')
+    commit = info.get('commit')
+    source = ''
+    if commit:
+        changes = ' with uncommitted changes' if info.get('uncommitted_changes') else ''
+        source = f', commit {commit[:7]}{changes}'
+    return (f'{info["cpu_model"]}, nproc {info["nproc"]}, {", ".join(software)}; '
+            f'measured {date}{source}')
+
+
+def warn(name, section):
+    """Print to stderr why the figures of ``section`` should not go into the README."""
+    settings = section.get('settings', {})
+    if name in FULL_RUNS:
+        key, full = FULL_RUNS[name]
+        if settings.get(key, full) < full:
+            print(f'readme_tables: {name}: a short run ({key} {settings[key]:g}, '
+                  f'default {full:g}): a check, not figures for the README', file=sys.stderr)
+    others = [value for value in _others(name, section) if value is not None]
+    if others and max(others) > BUSY_OTHERS:
+        print(f'readme_tables: {name}: other processes used up to {max(others):.0f} % of one '
+              'core meanwhile: the machine was not quiet', file=sys.stderr)
+
+
+def _others(name, section):
+    if name == 'closed_loop_load':
+        return [run['cpu_percent_of_core'].get('other_processes')
+                for run in section['configurations'].values() if 'error' not in run]
+    if name == 'sim_rig':
+        return [section[phase].get('cpu_others_percent_of_core')
+                for phase in ('steady', 'moving')]
+    return [section.get('cpu_others_percent_of_core')]
+
+
+def model_table(section):
+    """Return the lines of the model table."""
+    settings = section['settings']
+    return [
+        f'`make bench` (`bench/bench_model.py`, best of {settings["repeats"]}, `analyse()` '
+        f'best of {settings["analyse_repeats"]}) on {machine_line(section)}:',
+        '',
+        '| what | time |',
+        '|---|---|',
+        f'| `J(θ)` on 10⁶ angles | {number(section["jacobian_1e6_ms"])} ms |',
+        f"| `P''(θ)` on 10⁶ angles | {number(section['stiffness_1e6_ms'])} ms |",
+        f'| `q`, `dq`, `d²q` (4 segments) on 10⁶ angles | '
+        f'{number(section["segment_length_derivatives_1e6_ms"])} ms |',
+        f'| `analyse()` of one case, with the exact stable set | '
+        f'{number(section["analyse_one_case_ms"], 2)} ms |',
+        f'| `stability_report` process, start-up included | '
+        f'{number(section["stability_report_process_ms"] * 1e-3, 2)} s |',
+    ]
+
+
+def sim_rig_table(section):
+    """Return the lines of the sim_rig table."""
+    settings, steady, latency = section['settings'], section['steady'], section['latency']
+    rate = settings['rate_hz']
+    period_ms = 1e3 / rate
+    lost = steady['lost_in_transport']
+    stamps = steady['intervals']['header_stamps']
+    deviation = steady['stamp_interval_max_deviation_us']
+    if stamps['gaps_over_2_periods'] == 0 and deviation is not None and deviation < 1.0:
+        grid = (f'on the {period_ms:g} ms grid: every interval within '
+                f'{number(deviation * 1e3)} ns of the period')
+    else:
+        grid = (f'{stamps["gaps_over_2_periods"]} gaps over two periods; intervals '
+                f'{spread_ms(stamps)}')
+    missed = latency['not_shown_within_timeout']
+    missed = '' if missed == 0 else f'; {missed} not shown within {latency["timeout_s"]:g} s'
+    return [
+        f'`bench/bench_sim_rig.py` (sim_rig at {rate:g} Hz, real-time factor '
+        f'{settings["real_time_factor"]:g}, {settings["duration_s"]:g} s, one subscriber in '
+        f'another process over loopback DDS) on {machine_line(section)}:',
+        '',
+        '| what | figure |',
+        '|---|---|',
+        f'| achieved rate | {steady["rate_by_stamps_hz"]:.2f} Hz by stamps, '
+        f'{steady["rate_by_receipt_hz"]:.2f} Hz by receipt: {steady["joint_states_received"]} '
+        f'of {steady["publisher_sequence_span"]} samples published, '
+        + ('none lost |' if lost == 0 else f'{lost} lost |'),
+        f'| sample stamps | {grid} |',
+        f'| write period (sim_rig → DDS) | {spread_ms(steady["intervals"]["dds_write"])} |',
+        f'| receive period (subscriber callback) | '
+        f'{spread_ms(steady["intervals"]["callback_receipt"])} |',
+        f'| real-time factor | {steady["real_time_factor_steady_clock"]:.6f} (stamp span / '
+        f'wall span); stamp − write time drifts '
+        f'{number(steady["stamp_minus_dds_write_drift_ms_per_min"], 2)} ms/min |',
+        f'| setpoint publish → first joint state reflecting it | '
+        f'{spread_ms(latency["publish_to_callback"], 1.0, "ms")} '
+        f'({latency["setpoints"]} setpoints{missed}) |',
+        f'| CPU | sim_rig {steady["cpu_sim_rig_percent_of_core"]:.0f} % of one core at '
+        f'{rate:g} Hz (at rest), {section["moving"]["cpu_sim_rig_percent_of_core"]:.0f} % '
+        'while moving |',
+    ]
+
+
+def load_table(section):
+    """Return the lines of the closed-loop load table."""
+    settings = section['settings']
+    lines = [
+        f'`bench/bench_closed_loop_load.py` (`sim_rig`, `stability_monitor` and `commander` '
+        f'as separate processes on /clock with `{settings["params_file"]}`, the bench as the '
+        f'demo\'s observer; CPU time over {settings["duration_s"]:g} wall s after a '
+        f'{settings["settle_s"]:g} s settle-in, in % of one core) on '
+        f'{machine_line(section)}:',
+        '',
+        '| configuration | joint states / wall s | /clock / wall s | setpoints / wall s | '
+        'sim_rig | stability_monitor | commander | three nodes | observer | '
+        'nodes and observer | stamps |',
+        '|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    for label, run in section['configurations'].items():
+        name = (f'{CONFIGURATION_TITLES.get(label, label)}: R {run["real_time_factor"]:g}, '
+                f'{run["rate_hz"]:g} Hz, /clock ≤ {run["clock_rate_hz"]:g} Hz')
+        if 'error' in run:
+            lines.append(f'| {name} | failed: {run["error"].splitlines()[0]} |'
+                         + ' |' * 9)
+            continue
+        load, stamps = run['cpu_percent_of_core'], run['stamps']
+        if stamps['gaps'] or stamps['out_of_order'] or stamps['off_grid']:
+            grid = (f'{stamps["missing"]} missing in {stamps["gaps"]} gaps, '
+                    f'{stamps["out_of_order"]} out of order, {stamps["off_grid"]} off grid')
+        else:
+            grid = 'on the grid, none missing'
+        machine = run['percent_of_machine']
+        lines.append(
+            f'| {name} | {run["joint_states_per_wall_s"]:.0f} of '
+            f'{run["joint_states_expected_per_wall_s"]:g} | {run["clock_per_wall_s"]:.0f} | '
+            f'{run["setpoints_per_wall_s"]:.0f} | '
+            f'{load["sim_rig"]:.0f} % | {load["stability_monitor"]:.0f} % | '
+            f'{load["commander"]:.0f} % | {load["nodes_total"]:.0f} % '
+            f'({machine["nodes_total"]:.0f} % of the machine) | {load["observer"]:.0f} % | '
+            f'{load["total_with_observer"]:.0f} % ({machine["total_with_observer"]:.0f} % of '
+            f'the machine) | {grid} |')
+    return lines
+
+
+TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
+          ('closed_loop_load', load_table))
+
+
+def main(argv=None):
+    """Print the tables of every section found; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('results', nargs='?', default=DEFAULT_PATH,
+                        help='results file (default bench/results.json)')
+    args = parser.parse_args(argv)
+    results = read_results(args.results)
+    blocks = []
+    for name, table in TABLES:
+        if name not in results:
+            print(f'readme_tables: no section {name!r} in {args.results}', file=sys.stderr)
+            continue
+        warn(name, results[name])
+        blocks.append('\n'.join(table(results[name])))
+    if not blocks:
+        return 1
+    print('## Speed\n')
+    print('\n\n'.join(blocks))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
