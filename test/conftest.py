@@ -107,11 +107,12 @@ def in_process():
 
 
 class Inbox:
-    """Keeps the messages a subscription receives."""
+    """Keeps the messages a subscription to one of the package's topics receives."""
 
-    def __init__(self, node, message_type, topic, qos):
+    def __init__(self, node, topic):
+        from musculo_ros.nodes import topics
         self.messages = []
-        node.create_subscription(message_type, topic, self.messages.append, qos)
+        topics.subscription(node, topic, self.messages.append)
 
     @property
     def last(self):
@@ -119,3 +120,16 @@ class Inbox:
 
     def __len__(self):
         return len(self.messages)
+
+
+@pytest.fixture
+def observer():
+    """Yield the demo's observer node, in a context of its own, for tests over DDS."""
+    import rclpy
+    from musculo_ros.tools.closed_loop import Observer
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Observer(context=context)
+    yield node
+    node.destroy_node()
+    rclpy.shutdown(context=context)

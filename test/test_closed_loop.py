@@ -10,11 +10,10 @@ process, in test_sim_rig.py, test_commander.py and test_stability_monitor.py.
 import math
 import signal
 
-from diagnostic_msgs.msg import DiagnosticArray
 from musculo_ros.core.model import internal_force
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.nodes import topics
-from musculo_ros.tools.closed_loop import NodeProcess, Observer, ros_arguments, run_case
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments, run_case
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -27,16 +26,6 @@ from test_dynamics import step_reference
 DISCOVERY = 20.0
 RUN = 60.0
 THETA_D = math.pi / 12
-
-
-@pytest.fixture
-def observer():
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = Observer(context=context)
-    yield node
-    node.destroy_node()
-    rclpy.shutdown(context=context)
 
 
 @pytest.fixture
@@ -90,8 +79,7 @@ def expected_settling_time(case, theta_d, tolerance=1e-3, horizon=10.0):
 
 def forge_statuses_of_an_earlier_run(observer):
     """Publish, every 50 ms, a verdict of another session: a late one from an earlier run."""
-    forger = observer.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                       topics.DIAGNOSTICS_QOS)
+    forger = topics.publisher(observer, topics.DIAGNOSTICS)
     forged = {'session': 'earlier', 'run': 'earlier/1', 'state': 'diverged',
               'consistent': 'false', 'theta': '-1', 'theta_d': '0.1'}
     observer.create_timer(0.05, lambda: forger.publish(topics.diagnostics_message(
@@ -234,8 +222,7 @@ def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processe
 def test_the_observer_drops_malformed_messages_and_keeps_listening(observer):
     probe = rclpy.create_node('probe', context=observer.context)
     try:
-        states = probe.create_publisher(JointState, topics.JOINT_STATES,
-                                        topics.JOINT_STATES_QOS)
+        states = topics.publisher(probe, topics.JOINT_STATES)
         assert spin(observer, lambda: states.get_subscription_count() > 0, DISCOVERY)
         states.publish(JointState(name=['joint1']))  # no position: once an IndexError
         states.publish(topics.joint_state_message(0.5, 'joint1', 0.25, 0.0, 0.0))

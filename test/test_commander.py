@@ -7,16 +7,14 @@ from musculo_ros.nodes.commander import Commander
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64, Float64MultiArray
 
 
 @pytest.fixture
 def commander(in_process):
     node = in_process.node(Commander, publish_rate=100.0)
     probe = in_process.probe()
-    node.setpoints = Inbox(probe, Float64MultiArray, topics.TENSION_SETPOINTS,
-                           topics.SETPOINTS_QOS)
-    node.targets = Inbox(probe, Float64, topics.THETA_D, topics.THETA_D_QOS)
+    node.setpoints = Inbox(probe, topics.TENSION_SETPOINTS)
+    node.targets = Inbox(probe, topics.THETA_D)
     assert in_process.spin_until(lambda: len(node.setpoints) > 0 and len(node.targets) > 0)
     return node
 
@@ -75,7 +73,8 @@ def test_ramp_time_set_live_blends_to_the_next_target(in_process, commander, pap
         now = np.array(topics.parse_setpoint(message))
         assert now[0] == pytest.approx(7.84, rel=1e-12)
         assert 0.0 <= (now[1] - start[1]) / (target[1] - start[1]) < 0.5
-    assert topics.parse_theta_d(commander.targets.last) == 0.4
+    # The new target went out too (another topic: it may arrive a little later).
+    assert in_process.spin_until(lambda: topics.parse_theta_d(commander.targets.last) == 0.4)
 
 
 def test_read_only_parameters_refuse_a_live_change(commander):

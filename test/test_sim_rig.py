@@ -7,12 +7,9 @@ from conftest import DEADLINE, Inbox
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.sim_rig import SimRig
-from musculo_ros.tools.closed_loop import NodeProcess, Observer, ros_arguments
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
-import rclpy
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from test_dynamics import STEP_HORIZON, step_reference
 
@@ -21,9 +18,8 @@ def _sim(in_process, **parameters):
     """Start SimRig in process with a probe that publishes setpoints and reads states."""
     sim = in_process.node(SimRig, **parameters)
     probe = in_process.probe()
-    states = Inbox(probe, JointState, topics.JOINT_STATES, topics.JOINT_STATES_QOS)
-    setpoints = probe.create_publisher(Float64MultiArray, topics.TENSION_SETPOINTS,
-                                       topics.SETPOINTS_QOS)
+    states = Inbox(probe, topics.JOINT_STATES)
+    setpoints = topics.publisher(probe, topics.TENSION_SETPOINTS)
     assert in_process.spin_until(lambda: len(states) > 0
                                  and setpoints.get_subscription_count() > 0)
     return sim, states, setpoints
@@ -80,8 +76,8 @@ def test_samples_lie_on_the_grid_and_a_late_tick_catches_up(in_process):
 def test_clock_is_bounded_and_never_ahead_of_the_samples(in_process):
     sim = in_process.node(SimRig, publish_clock=True, rate=500.0, clock_rate=20.0)
     probe = in_process.probe()
-    states = Inbox(probe, JointState, topics.JOINT_STATES, topics.JOINT_STATES_QOS)
-    clocks = Inbox(probe, Clock, topics.CLOCK, topics.CLOCK_QOS)
+    states = Inbox(probe, topics.JOINT_STATES)
+    clocks = Inbox(probe, topics.CLOCK)
     assert in_process.spin_until(lambda: len(clocks) > 0)
     start, first = time.monotonic(), len(clocks)
     assert in_process.spin_until(lambda: len(clocks) >= first + 10)
@@ -111,16 +107,6 @@ def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, p
     for s in samples[first:]:
         assert s.effort == pytest.approx(float(joint_torque(config.geometry, s.theta, forces)),
                                          abs=1e-12)
-
-
-@pytest.fixture
-def observer():
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = Observer(context=context)
-    yield node
-    node.destroy_node()
-    rclpy.shutdown(context=context)
 
 
 @pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_rig_unstable'])

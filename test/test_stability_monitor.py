@@ -3,7 +3,6 @@
 import math
 
 from conftest import Inbox
-from diagnostic_msgs.msg import DiagnosticArray
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import internal_force
 from musculo_ros.core.monitor_rules import status_of_session, text
@@ -11,7 +10,6 @@ from musculo_ros.nodes import topics
 from musculo_ros.nodes.stability_monitor import StabilityMonitor
 import pytest
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
 
 
 class Feeder:
@@ -21,13 +19,10 @@ class Feeder:
         self.harness = in_process
         self.monitor = in_process.node(StabilityMonitor, diagnostic_rate=10.0, **parameters)
         probe = in_process.probe()
-        self.statuses = Inbox(probe, DiagnosticArray, topics.DIAGNOSTICS,
-                              topics.DIAGNOSTICS_QOS)
-        self.joint_states = probe.create_publisher(JointState, topics.JOINT_STATES,
-                                                   topics.JOINT_STATES_QOS)
-        self.setpoints = probe.create_publisher(Float64MultiArray, topics.TENSION_SETPOINTS,
-                                                topics.SETPOINTS_QOS)
-        self.theta_d = probe.create_publisher(Float64, topics.THETA_D, topics.THETA_D_QOS)
+        self.statuses = Inbox(probe, topics.DIAGNOSTICS)
+        self.joint_states = topics.publisher(probe, topics.JOINT_STATES)
+        self.setpoints = topics.publisher(probe, topics.TENSION_SETPOINTS)
+        self.theta_d = topics.publisher(probe, topics.THETA_D)
         assert in_process.spin_until(lambda: len(self.statuses) > 0
                                      and self.joint_states.get_subscription_count() > 0
                                      and self.setpoints.get_subscription_count() > 0)

@@ -23,7 +23,6 @@ from musculo_ros.nodes.node_support import declare_rig, run, updated_values
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from std_msgs.msg import Float64, Float64MultiArray
 
 
 # What `ros2 param set /commander ...` may change; the rest is read-only.
@@ -42,9 +41,8 @@ class Commander(Node):
         self._specs = RIG_PARAMETERS + COMMANDER_PARAMETERS
         config, values = declare_rig(self, COMMANDER_PARAMETERS, LIVE_PARAMETERS)
         tensions = self._plan(config)
-        self._setpoints = self.create_publisher(Float64MultiArray, topics.TENSION_SETPOINTS,
-                                                topics.SETPOINTS_QOS)
-        self._theta_d = self.create_publisher(Float64, topics.THETA_D, topics.THETA_D_QOS)
+        self._setpoints = topics.publisher(self, topics.TENSION_SETPOINTS)
+        self._theta_d = topics.publisher(self, topics.THETA_D)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
         self._ramp = Ramp(np.zeros(2), tensions, values['ramp_time'],
                           lead=1.0 / values['publish_rate'])

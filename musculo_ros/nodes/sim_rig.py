@@ -37,9 +37,6 @@ from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMessage
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 
 # Wall seconds the simulation may fall behind before it slows down: a burst
@@ -70,14 +67,12 @@ class SimRig(Node):
         # Stamps: simulated time itself when we are the clock, else wall time.
         self._epoch = 0.0 if values['publish_clock'] else time.time()
         self._wall_start = time.monotonic()
-        self._joint_states = self.create_publisher(JointState, topics.JOINT_STATES,
-                                                   topics.JOINT_STATES_QOS)
-        self._clock = (self.create_publisher(ClockMessage, topics.CLOCK, topics.CLOCK_QOS)
-                       if values['publish_clock'] else None)
+        self._joint_states = topics.publisher(self, topics.JOINT_STATES)
+        self._clock = (topics.publisher(self, topics.CLOCK) if values['publish_clock']
+                       else None)
         self._clock_period = 1.0 / values['clock_rate']
         self._last_clock = -math.inf  # steady-clock s of the last /clock
-        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
-                                 topics.SETPOINTS_QOS)
+        topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
         self._rate = values['rate']
         self._next_sample = 0
         self._published = None  # simulated time of the newest sample out

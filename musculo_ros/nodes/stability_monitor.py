@@ -18,7 +18,6 @@ import sys
 import time
 import uuid
 
-from diagnostic_msgs.msg import DiagnosticArray
 from musculo_ros.core.config import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
 from musculo_ros.core.convergence import ConvergenceTracker, RunState
 from musculo_ros.core.monitor_rules import (classify_command, CommandKind, level_and_message,
@@ -29,8 +28,6 @@ from musculo_ros.nodes.node_support import declare_rig, run
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
 
 _JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_name')
 
@@ -54,13 +51,10 @@ class StabilityMonitor(Node):
         self._tensions = None
         self._analysed = None
         self._last_joint_state = None  # steady-clock seconds
-        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                                  topics.DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
-                                 topics.JOINT_STATES_QOS)
-        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
-                                 topics.SETPOINTS_QOS)
-        self.create_subscription(Float64, topics.THETA_D, self._on_theta_d, topics.THETA_D_QOS)
+        self._diagnostics = topics.publisher(self, topics.DIAGNOSTICS)
+        topics.subscription(self, topics.JOINT_STATES, self._on_joint_state)
+        topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
+        topics.subscription(self, topics.THETA_D, self._on_theta_d)
         # Steady clock: staleness and diagnostics must go on when /clock stops.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / values['diagnostic_rate'], self._publish_diagnostics,

@@ -41,6 +41,29 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # serves it and any reliable reader too.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
+# What flows on each topic, and with which QoS: every publisher and subscription
+# of the package is made from this table.
+_CONTRACT = {
+    JOINT_STATES: (JointState, JOINT_STATES_QOS),
+    TENSION_SETPOINTS: (Float64MultiArray, SETPOINTS_QOS),
+    THETA_D: (Float64, THETA_D_QOS),
+    DIAGNOSTICS: (DiagnosticArray, DIAGNOSTICS_QOS),
+    CLOCK: (Clock, CLOCK_QOS),
+}
+
+
+def publisher(node, topic):
+    """Create ``node``'s publisher of ``topic`` with the topic's type and QoS."""
+    message_type, qos = _CONTRACT[topic]
+    return node.create_publisher(message_type, topic, qos)
+
+
+def subscription(node, topic, callback):
+    """Create ``node``'s subscription to ``topic`` with the topic's type and QoS."""
+    message_type, qos = _CONTRACT[topic]
+    return node.create_subscription(message_type, topic, callback, qos)
+
+
 # The monitor's one status in /diagnostics.
 STATUS_NAME = 'musculo_ros/stability'
 HARDWARE_ID = 'musculo_ros_rig'

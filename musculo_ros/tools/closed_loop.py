@@ -18,14 +18,10 @@ import time
 import uuid
 
 from ament_index_python.packages import get_package_prefix
-from diagnostic_msgs.msg import DiagnosticArray
 from musculo_ros.core.monitor_rules import status_of_session
 from musculo_ros.nodes import topics
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMessage
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
 
 # Where node logs go unless a log_dir is given (the soak sets it per run).
 LOG_DIR_VARIABLE = 'MUSCULO_ROS_LOG_DIR'
@@ -115,14 +111,11 @@ class Observer(Node):
         self.reset()
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 topics.DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
-                                 topics.JOINT_STATES_QOS)
-        self.create_subscription(Float64MultiArray, topics.TENSION_SETPOINTS, self._on_setpoint,
-                                 topics.SETPOINTS_QOS)
-        self.create_subscription(Float64, topics.THETA_D, self._on_theta_d, topics.THETA_D_QOS)
-        self.create_subscription(ClockMessage, topics.CLOCK, self._on_clock, topics.CLOCK_QOS)
+        topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics)
+        topics.subscription(self, topics.JOINT_STATES, self._on_joint_state)
+        topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
+        topics.subscription(self, topics.THETA_D, self._on_theta_d)
+        topics.subscription(self, topics.CLOCK, self._on_clock)
 
     def destroy_node(self):
         # Executor first, then its wait-set generator collected, then the node:
