@@ -25,11 +25,11 @@ setup(
     license='BSD-3-Clause',
     entry_points={
         'console_scripts': [
-            'closed_loop_demo = musculo_ros.tools.closed_loop_demo:main',
+            'closed_loop_demo = musculo_ros.nodes.entry_points:closed_loop_demo',
             'commander = musculo_ros.nodes.entry_points:commander',
             'sim_rig = musculo_ros.nodes.entry_points:sim_rig',
             'stability_monitor = musculo_ros.nodes.entry_points:stability_monitor',
-            'stability_report = musculo_ros.tools.stability_report:main',
+            'stability_report = musculo_ros.nodes.entry_points:stability_report',
         ],
     },
 )

@@ -9,6 +9,7 @@ signal sent while the interpreter itself is starting waits for the node's
 own handler; a test below also sends one with nothing blocked.
 """
 
+import os
 import random
 import signal
 import subprocess
@@ -135,3 +136,29 @@ def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, confi
         assert 'theta_d =' in node.output()
     finally:
         assert node.stop() == 0
+
+
+@pytest.mark.parametrize('name,args', [
+    ('stability_report', ['--params-file', 'config/paper_rig_unstable.yaml']),
+    ('closed_loop_demo', ['config/paper_rig_stable.yaml']),
+])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_tool_stopped_early_exits_with_the_signal_and_no_traceback(tmp_path, config_dir,
+                                                                   name, args, sig):
+    args = [str(config_dir.parent / a) if a.startswith('config/') else a for a in args]
+    rng = random.Random(f'{name}{sig}')
+    for delay in sorted(rng.uniform(0.05, 1.0) for _ in range(3)):
+        with open(tmp_path / 'log', 'w+') as log:
+            process = subprocess.Popen([executable(name), *args], stdout=log,
+                                       stderr=subprocess.STDOUT, env=dict(
+                                           os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path)))
+            start = time.monotonic()
+            while time.monotonic() - start < delay and process.poll() is None:
+                time.sleep(0.01)  # the random moment itself, not a wait for a condition
+            process.send_signal(sig)
+            code = _wait_for_exit(process)
+            log.seek(0)
+            output = log.read()
+        # Done before the signal (a quick report), or stopped by it.
+        assert code in (0, 128 + sig), f'{name} after {delay:.2f} s: exit {code}\n{output}'
+        assert 'Traceback' not in output

@@ -2,10 +2,11 @@
 The console scripts that ``ros2 run musculo_ros <exe>`` starts.
 
 Each installs the stop handlers of :mod:`musculo_ros.nodes.shutdown`
-first and only then imports its node (rclpy, numpy and scipy take a few
-hundred milliseconds to load), so that a signal at any moment after the
-interpreter starts is a clean stop. The node modules keep their own
-``main(args=None)``.
+first and only then imports its node or tool (rclpy, numpy and scipy take
+a few hundred milliseconds to load), so that a signal at any moment after
+the interpreter starts is a clean stop: exit status 0 for a node, 128 +
+the signal for a tool, and no traceback. The modules keep their own
+``main``.
 """
 
 import importlib
@@ -16,6 +17,21 @@ from musculo_ros.nodes import shutdown
 def _run(module, argv=None):
     shutdown.install()
     return importlib.import_module(module).main(argv)
+
+
+def _run_tool(module):
+    shutdown.install_for_tool()
+    return importlib.import_module(module).main()
+
+
+def closed_loop_demo():
+    """``ros2 run musculo_ros closed_loop_demo``."""
+    return _run_tool('musculo_ros.tools.closed_loop_demo')
+
+
+def stability_report():
+    """``ros2 run musculo_ros stability_report``."""
+    return _run_tool('musculo_ros.tools.stability_report')
 
 
 def commander():

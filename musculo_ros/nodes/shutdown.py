@@ -61,6 +61,22 @@ def install():
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
 
+def install_for_tool():
+    """
+    For a command-line tool: SIGINT or SIGTERM ends it at once, with 128 + the signal.
+
+    Quietly, at any moment before the tool takes the signals over itself
+    (the demo does, once it starts nodes, so that it can stop them first).
+    """
+    for number in _SIGNALS:
+        signal.signal(number, _exit_for_signal)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
+
+
+def _exit_for_signal(number, _frame):
+    os._exit(128 + number)
+
+
 def ros_started():
     """Say that ROS is up: from now on a signal asks for a clean stop."""
     _ros_started.set()
