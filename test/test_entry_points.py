@@ -144,7 +144,7 @@ def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, confi
 ])
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_a_tool_stopped_early_exits_with_the_signal_and_no_traceback(tmp_path, config_dir,
-                                                                   name, args, sig):
+                                                                     name, args, sig):
     args = [str(config_dir.parent / a) if a.startswith('config/') else a for a in args]
     rng = random.Random(f'{name}{sig}')
     for delay in sorted(rng.uniform(0.05, 1.0) for _ in range(3)):
