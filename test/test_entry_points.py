@@ -13,6 +13,7 @@ import os
 import random
 import signal
 import subprocess
+import sys
 import time
 
 from conftest import executable
@@ -162,3 +163,20 @@ def test_a_tool_stopped_early_exits_with_the_signal_and_no_traceback(tmp_path, c
         # Done before the signal (a quick report), or stopped by it.
         assert code in (0, 128 + sig), f'{name} after {delay:.2f} s: exit {code}\n{output}'
         assert 'Traceback' not in output
+
+
+def test_a_signal_after_the_work_is_done_leaves_the_exit_status_alone(tmp_path):
+    # Once main() has returned, the status stands: a signal in the interpreter's
+    # finalisation (which gives Python's handlers back to the default) is ignored.
+    code = ('import os, signal, sys\n'
+            'from musculo_ros.nodes import shutdown\n'
+            'shutdown.install_for_tool()\n'
+            'status = shutdown.settled(0)\n'
+            'os.kill(os.getpid(), signal.SIGINT)\n'
+            'os.kill(os.getpid(), signal.SIGTERM)\n'
+            'print("still here")\n'
+            'sys.exit(status)\n')
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == 'still here\n'

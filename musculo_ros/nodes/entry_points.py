@@ -16,12 +16,12 @@ from musculo_ros.nodes import shutdown
 
 def _run(module, argv=None):
     shutdown.install()
-    return importlib.import_module(module).main(argv)
+    return shutdown.settled(importlib.import_module(module).main(argv))
 
 
 def _run_tool(module):
     shutdown.install_for_tool()
-    return importlib.import_module(module).main()
+    return shutdown.settled(importlib.import_module(module).main())
 
 
 def closed_loop_demo():

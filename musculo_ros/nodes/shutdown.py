@@ -87,6 +87,20 @@ def requested():
     return STOP.is_set()
 
 
+def settled(status):
+    """
+    Return the exit status ``status``, now that nothing may change it.
+
+    Ignores SIGINT and SIGTERM for the rest of the process: the work is
+    done, and a signal in the interpreter's own finalisation (which gives
+    Python's handlers back to the default, but leaves an ignored signal
+    ignored) would otherwise turn a finished run into one killed by it.
+    """
+    for number in _SIGNALS:
+        signal.signal(number, signal.SIG_IGN)
+    return status
+
+
 def finished():
     """Say that the node has shut down: no forced exit."""
     _finished.set()
