@@ -121,16 +121,27 @@ def test_unstable_paper_cases_end_on_the_lower_limit(observer, config_dir, tmp_p
     assert result['exit_codes'] == [0, 0, 0]
 
 
-def _set_parameter(observer, node, name, value):
+def _set_parameter(observer, node, name, value, attempts=4):
+    """
+    Set a parameter through the node's real set_parameters service.
+
+    A request is sent again when its response does not come: Fast DDS drops a
+    response sent before the server has matched the client's response reader
+    ("failed to send response (timeout)"), although the client already sees
+    the service as ready. Setting a parameter twice does the same as once.
+    """
     client = observer.create_client(SetParameters, f'/{node}/set_parameters')
     try:
         assert spin(observer, client.service_is_ready, DISCOVERY)
         request = SetParameters.Request(parameters=[Parameter(
             name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                             double_value=value))])
-        future = client.call_async(request)
-        assert spin(observer, future.done, DISCOVERY)
-        return future.result().results[0]
+        for _ in range(attempts):
+            future = client.call_async(request)
+            if spin(observer, future.done, DISCOVERY / attempts):
+                return future.result().results[0]
+            client.remove_pending_request(future)
+        raise AssertionError(f'no response from /{node}/set_parameters')
     finally:
         observer.destroy_client(client)
 

@@ -72,7 +72,8 @@ def test_ramp_time_set_live_blends_to_the_next_target(in_process, commander, pap
     for message in commander.setpoints.messages[count:]:
         now = np.array(topics.parse_setpoint(message))
         assert now[0] == pytest.approx(7.84, rel=1e-12)
-        assert 0.0 <= (now[1] - start[1]) / (target[1] - start[1]) < 0.5
+        # (At the start of the blend, F2 is the start to rounding.)
+        assert -1e-12 <= (now[1] - start[1]) / (target[1] - start[1]) < 0.5
     # The new target went out too (another topic: it may arrive a little later).
     assert in_process.spin_until(lambda: topics.parse_theta_d(commander.targets.last) == 0.4)
 

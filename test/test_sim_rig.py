@@ -138,3 +138,18 @@ def test_published_angle_over_dds_matches_the_reference(observer, paper_config, 
     assert np.all(np.abs(stamps * 100.0 - np.round(stamps * 100.0)) < 1e-6)
     if case.endswith('unstable'):
         assert np.any(positions < config.dynamics.theta_min)  # contact was exercised
+
+
+def test_several_setpoints_between_two_samples_apply_in_order(in_process, paper_config):
+    # 10 Hz: two setpoints land between two samples (a commander's ramp on a
+    # slow clock). Both apply, in order, and the rig goes on with the second.
+    config = paper_config('paper_rig_stable')
+    _, states, setpoints = _sim(in_process, rate=10.0)
+    full = internal_force(config.geometry, config.theta_d, 7.84)
+    for share in (0.5, 1.0):
+        setpoints.publish(topics.setpoint_message(share * full))
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 3)
+    last = _joint(states.last)
+    assert last.effort == pytest.approx(float(joint_torque(config.geometry, last.theta, full)),
+                                        abs=1e-12)

@@ -189,9 +189,9 @@ class OnsetDetector:
         taken this setpoint, and never shown the earlier ones, before the
         monitor heard it. After the onset there is nothing to replay.
         """
-        self._armed.append(np.array(tensions, dtype=float))
         if self.onset is not None:
             return []
+        self._armed.append(np.array(tensions, dtype=float))
         self._last_before = None
         return self._replay()
 

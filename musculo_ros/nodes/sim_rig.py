@@ -115,12 +115,16 @@ class SimRig(Node):
         due = math.floor(now * self._rate + 1e-9)
         while self._next_sample <= due:
             sample_time = self._next_sample / self._rate
-            if self._pending and self._pending[0][0] <= sample_time:
+            # Every change due by this sample, in order: several setpoints may
+            # arrive between two samples.
+            while self._pending and self._pending[0][0] <= sample_time:
                 at_time, tensions = self._pending[0]
                 if self._rig.advance(at_time, deadline) is None:
                     break
                 self._rig.set_tensions(tensions)
                 self._pending.popleft()
+            if self._pending and self._pending[0][0] <= sample_time:
+                break  # out of time before a change: go on at the next tick
             state = self._rig.advance(sample_time, deadline)
             if state is None:
                 break
