@@ -51,6 +51,21 @@ def executable(name):
 DEADLINE = 20.0  # wall seconds: generous, a loaded CI machine is slow
 
 
+def wait_until(predicate, timeout=DEADLINE, interval=0.05):
+    """
+    Wait for ``predicate()`` (a file appearing, a line in a log) up to ``timeout`` s.
+
+    For what no DDS spin can tell: the one place tests poll the file system.
+    """
+    import time
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(interval)
+    return True
+
+
 class InProcess:
     """A context, an executor, and helpers to spin nodes in the test process."""
 

@@ -4,9 +4,8 @@ import os
 import re
 import signal
 import subprocess
-import time
 
-from conftest import executable
+from conftest import executable, wait_until
 import pytest
 
 
@@ -74,9 +73,7 @@ def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tm
     result = demo(str(config_dir / 'paper_sim_stable.yaml'), env=env)
     # Mid-run: once the demo has started its first nodes.
     assert 'closed loop over DDS' in result.stdout.readline()
-    deadline = time.monotonic() + 30.0
-    while not list(tmp_path.glob('stability_monitor-*.log')) and time.monotonic() < deadline:
-        time.sleep(0.05)  # polling the log directory, within a deadline
+    assert wait_until(lambda: list(tmp_path.glob('stability_monitor-*.log')), 30.0)
     result.send_signal(sig)
     _, err = result.communicate(timeout=60)
     assert result.returncode == 128 + sig, err

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 
-from conftest import executable
+from conftest import executable, wait_until
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 
@@ -72,9 +72,7 @@ def test_a_busy_node_stops_within_the_grace_period(tmp_path):
     node = NodeProcess('stability_monitor', ros_arguments(), log_dir=tmp_path)
     sim = NodeProcess('sim_rig', ros_arguments(rate=1000.0), log_dir=tmp_path)
     try:
-        start = time.monotonic()
-        while 'monitoring session' not in node.output() and time.monotonic() - start < 20:
-            time.sleep(0.05)  # polling a log file, within a deadline
+        assert wait_until(lambda: 'monitoring session' in node.output())
         assert node.stop(signal.SIGTERM) == 0
     finally:
         sim.stop(signal.SIGKILL)
@@ -130,10 +128,8 @@ def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, confi
     node = NodeProcess('commander', ['--ros-args', '--params-file', str(path)],
                        log_dir=tmp_path)
     try:
-        start = time.monotonic()
-        while 'theta_d =' not in node.output() and time.monotonic() - start < 20:
-            assert node.process.poll() is None, node.output()
-            time.sleep(0.05)  # polling a log file, within a deadline
+        wait_until(lambda: 'theta_d =' in node.output() or node.process.poll() is not None)
+        assert node.process.poll() is None, node.output()
         assert 'theta_d =' in node.output()
     finally:
         assert node.stop() == 0
