@@ -13,7 +13,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.dbc')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
@@ -27,6 +27,7 @@ setup(
         'console_scripts': [
             'closed_loop_demo = musculo_ros.nodes.entry_points:closed_loop_demo',
             'commander = musculo_ros.nodes.entry_points:commander',
+            'encoder_driver = musculo_ros.nodes.entry_points:encoder_driver',
             'sim_rig = musculo_ros.nodes.entry_points:sim_rig',
             'stability_monitor = musculo_ros.nodes.entry_points:stability_monitor',
             'stability_report = musculo_ros.nodes.entry_points:stability_report',

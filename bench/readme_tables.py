@@ -4,7 +4,8 @@ Print the README's speed tables, in Markdown, from the benchmarks' results file.
     python bench/readme_tables.py [bench/results.json]
 
 Each section of the file (written by ``bench/bench_model.py``,
-``bench/bench_sim_rig.py`` and ``bench/bench_closed_loop_load.py``) gives
+``bench/bench_sim_rig.py``, ``bench/bench_closed_loop_load.py`` and
+``bench/bench_encoder_driver.py``) gives
 one table, under a line naming the benchmark, the machine and the date of
 the measurement. A section that is missing is left out with a note on
 stderr, as is a warning for a run shorter than the benchmark's default
@@ -18,7 +19,8 @@ import sys
 from results import DEFAULT_PATH, read_results
 
 # Settings below which a run is only a check, not a figure for the README.
-FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0)}
+FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0),
+             'encoder_driver': ('duration_s', 60.0)}
 # Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
 BUSY_OTHERS = 10.0
 CONFIGURATION_TITLES = {
@@ -189,8 +191,52 @@ def load_table(section):
     return lines
 
 
+def encoder_table(section):
+    """Return the lines of the encoder driver table."""
+    settings = section['settings']
+    sent, received = section['frames_sent'], section['joint_states_received']
+    lost = section['frames_lost_by_driver']
+    split = section['lost_by_driver_split']
+    share = 100.0 * lost / section['frames_transported'] if section['frames_transported'] else 0
+    path = section['frame_path_in_process_us']
+
+    def ms(key):
+        figures = section[key]
+        return ', '.join(f'{name} {number(figures[name], 2)} ms' for name in ('p50', 'p99', 'max'))
+
+    callback = path.get('frame_callback_active_one_reader_us')
+    # A 1 Mbit/s classical CAN bus carries about 7,400 to 9,000 eight-byte frames a second.
+    saturated = ', a saturated 1 Mbit/s bus,' if settings['rate_hz'] >= 7400 else ''
+    return [
+        f'`bench/bench_encoder_driver.py` (`encoder_driver` offered {settings["rate_hz"]:g} '
+        f'CiA 406 TPDO1 frames/s{saturated} for {settings["duration_s"]:g} s '
+        f'over python-can `udp_multicast` on loopback; sender and `/joint_states` receiver in '
+        f'other processes) on {machine_line(section)}:',
+        '',
+        '| what | figure |',
+        '|---|---|',
+        f'| frames | {sent} sent, {section["frames_transported"]} carried by the transport '
+        f'({section["frames_lost_by_transport"]} lost), '
+        f'{section["frames_decoded_by_driver"]} decoded by the driver '
+        f'({section["frames_decoded_per_s"]:.0f}/s), {received} joint states received |',
+        f'| lost by the driver | {lost} ({share:.1f} %): {split["driver_socket_drops"]} dropped '
+        f'by its socket (the reader fell behind), {split["read_not_decoded"]} read but not '
+        f'decoded, {split["decoded_not_received"]} decoded but not received |',
+        f'| latency, frame sent → joint state received | {ms("latency_send_to_joint_state_ms")} '
+        f'(frame sent → driver socket: {ms("latency_send_to_driver_socket_ms")}) |',
+        f'| driver CPU | {section["cpu_driver_percent_of_core"]:.0f} % of one core (idle '
+        f'{section["cpu_driver_idle_percent_of_core"]:.0f} %), '
+        f'{number(section["cpu_driver_per_decoded_frame_us"])} µs per frame: one core carries '
+        f'at most {number(section["frames_per_s_one_core"])} frames/s |',
+        f'| frame path in-process (CPU µs) | recv {number(path["bus_recv_queued_frame_us"])}, '
+        f'callback {number(callback)} (decode {number(path["decode_unwrap_velocity_us"])}, '
+        f'JointState {number(path["joint_state_build_us"])}, publish to one reader '
+        f'{number(path.get("publish_one_reader_us"))}) |',
+    ]
+
+
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
-          ('closed_loop_load', load_table))
+          ('closed_loop_load', load_table), ('encoder_driver', encoder_table))
 
 
 def main(argv=None):

@@ -8,12 +8,14 @@ process, in test_sim_rig.py, test_commander.py and test_stability_monitor.py.
 """
 
 import math
+import random
 import signal
 
 from musculo_ros.core.model import internal_force
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.nodes import topics
-from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments, run_case
+from musculo_ros.tools.closed_loop import (NodeProcess, ros_arguments, run_case,
+                                           run_hardware_path)
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -121,29 +123,13 @@ def test_unstable_paper_cases_end_on_the_lower_limit(observer, config_dir, tmp_p
     assert result['exit_codes'] == [0, 0, 0]
 
 
-def _set_parameter(observer, node, name, value, attempts=4):
-    """
-    Set a parameter through the node's real set_parameters service.
-
-    A request is sent again when its response does not come: Fast DDS drops a
-    response sent before the server has matched the client's response reader
-    ("failed to send response (timeout)"), although the client already sees
-    the service as ready. Setting a parameter twice does the same as once.
-    """
-    client = observer.create_client(SetParameters, f'/{node}/set_parameters')
-    try:
-        assert spin(observer, client.service_is_ready, DISCOVERY)
-        request = SetParameters.Request(parameters=[Parameter(
-            name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                            double_value=value))])
-        for _ in range(attempts):
-            future = client.call_async(request)
-            if spin(observer, future.done, DISCOVERY / attempts):
-                return future.result().results[0]
-            client.remove_pending_request(future)
-        raise AssertionError(f'no response from /{node}/set_parameters')
-    finally:
-        observer.destroy_client(client)
+def _set_parameter(observer, node, name, value):
+    """Set a parameter through the node's real set_parameters service (resent if lost)."""
+    request = SetParameters.Request(parameters=[Parameter(
+        name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+    response = observer.call(SetParameters, f'/{node}/set_parameters', request, DISCOVERY)
+    assert response is not None, f'no response from /{node}/set_parameters'
+    return response.results[0]
 
 
 def test_live_theta_d_change_over_the_parameter_service(observer, processes):
@@ -241,3 +227,48 @@ def test_the_observer_drops_malformed_messages_and_keeps_listening(observer):
         assert observer.malformed == 1 and observer.theta == 0.25
     finally:
         probe.destroy_node()
+
+
+# --- the hardware path: sim_rig as a CAN encoder, encoder_driver, on udp_multicast -------
+
+@pytest.fixture
+def can_bus():
+    """Return a python-can udp_multicast bus of this test's own, on loopback (hop limit 0)."""
+    draw = random.SystemRandom()
+    return f'239.74.{draw.randint(1, 254)}.{draw.randint(1, 254)}', \
+        f'port={draw.randint(20000, 60000)},hop_limit=0'
+
+
+def test_the_hardware_path_converges_timed_from_the_release(observer, config_dir, tmp_path,
+                                                            can_bus):
+    result = run_hardware_path(observer, config_dir / 'paper_sim_stable.yaml', *can_bus,
+                               timeout=RUN, log_dir=tmp_path)
+    assert result['finished'], result
+    assert result['state'] == 'converged'
+    assert result['settling_from'] == 'release'
+    assert result['consistent'] == 'true'
+    assert abs(float(result['error'])) < 1e-3
+    assert result['joint_state_publishers'] == '/encoder_driver'
+    assert result['efforts'] == 0  # from the encoder: no effort
+    assert result['exit_codes'] == [0, 0, 0, 0]
+
+
+def test_the_hardware_path_diverges_on_the_unstable_case(observer, config_dir, tmp_path,
+                                                         can_bus):
+    result = run_hardware_path(observer, config_dir / 'paper_sim_unstable.yaml', *can_bus,
+                               timeout=RUN, log_dir=tmp_path)
+    assert result['finished'], result
+    assert result['state'] == 'diverged'
+    assert result['settling_from'] == 'release'
+    assert result['resting_place'] == 'joint_limit'
+    assert result['exit_codes'] == [0, 0, 0, 0]
+
+
+def test_two_sources_of_joint_states_are_an_error_naming_both(observer, processes, can_bus):
+    processes('sim_rig', rate=100.0)
+    processes('sim_rig', rate=100.0, node_name='stray_rig')
+    processes('stability_monitor', session='two')
+    observer.reset('two')
+    assert spin(observer, lambda: observer.level == Level.ERROR
+                and observer.status['joint_state_publishers'] == '/sim_rig /stray_rig')
+    assert '/sim_rig' in observer.message and '/stray_rig' in observer.message

@@ -13,6 +13,14 @@ import numpy as np
 import pytest
 
 
+def loaded(tracker, t, theta, omega):
+    """Feed a joint state whose effort shows the tensions commanded (none before a command)."""
+    analysis = tracker.analysis
+    effort = None if analysis is None else float(
+        joint_torque(tracker._geometry, theta, analysis.tensions))
+    return tracker.update(t, theta, omega, effort)
+
+
 def simulate(config, tracker, t_end, rate=200.0, command_at=0.0):
     """Feed the tracker joint states of a simulated run; tensions from ``command_at``."""
     forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
@@ -64,9 +72,9 @@ def test_leaving_the_basin_contradicts_the_prediction(paper_config):
     assert barrier < config.dynamics.theta_max
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
     tracker.command(analysis, config.geometry, config.dynamics)
-    tracker.update(0.0, -0.7, 0.0)
+    loaded(tracker, 0.0, -0.7, 0.0)
     assert tracker.prediction.converges
-    tracker.update(0.01, barrier + 0.05, 0.0)  # what no dissipative motion can do
+    loaded(tracker, 0.01, barrier + 0.05, 0.0)  # what no dissipative motion can do
     assert tracker.state == 'diverged'
     assert not tracker.consistent
 
@@ -76,7 +84,7 @@ def test_starting_beyond_a_barrier_predicts_nothing(paper_config):
     analysis = analyse(config, with_stable_set=False)
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
     tracker.command(analysis, config.geometry, config.dynamics)
-    tracker.update(0.0, analysis.basin[1] + 0.1, -6.0)
+    loaded(tracker, 0.0, analysis.basin[1] + 0.1, -6.0)
     assert tracker.prediction.converges is None
     assert tracker.consistent
 
@@ -115,7 +123,7 @@ def test_no_interior_equilibrium_gives_no_prediction(paper_config):
     analysis.basin = None  # as for a theta_d on or beyond a joint limit
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
     tracker.command(analysis, config.geometry, config.dynamics)
-    assert tracker.update(0.0, 0.1, 0.0) == 'converging'
+    assert loaded(tracker, 0.0, 0.1, 0.0) == 'converging'
     assert tracker.prediction.converges is None
 
 
@@ -125,12 +133,12 @@ def test_stale_and_recovery_and_clock_restart(paper_config):
     analysis = analyse(config, with_stable_set=False)
     tracker.command(analysis, config.geometry, config.dynamics)
     for k in range(100):
-        tracker.update(k * 0.01, config.theta_d, 0.0)
+        loaded(tracker, k * 0.01, config.theta_d, 0.0)
     assert tracker.state == 'converged'
     tracker.mark_stale()
     assert tracker.state == 'stale'
     # The rig restarts: its clock starts again from zero.
-    tracker.update(0.0, config.theta0, 0.0)
+    loaded(tracker, 0.0, config.theta0, 0.0)
     assert tracker.state == 'converging'
     assert math.isnan(tracker.settling_time)
 
@@ -270,11 +278,68 @@ def test_a_stream_that_begins_loaded_is_timed_from_its_first_sample(paper_config
     assert not detector.onset.witnessed
 
 
-def test_a_rig_without_effort_shows_every_command_at_once(paper_config):
+def held_then_released(theta_held, release_at, count, speed=0.5):
+    """Return an encoder's stream (no effort): held, then moving at ``speed`` from the release."""
+    return [JointSample(k * PERIOD, theta_held + max(0.0, (k - release_at) * PERIOD * speed),
+                        0.0 if k < release_at else speed) for k in range(count)]
+
+
+def test_a_rig_without_effort_is_timed_from_the_release(paper_config):
     config = paper_config('paper_sim_stable')
     detector, _ = detector_for(config)
-    samples = [JointSample(k * PERIOD, 0.1, 0.0) for k in range(5)]
-    assert feed(detector, samples) == [Onset(samples[0], SettlingFrom.FIRST_SAMPLE)]
+    samples = held_then_released(config.theta0, 40, 200)
+    onsets = feed(detector, samples)
+    assert len(onsets) == 1 and onsets[0].settling_from is SettlingFrom.RELEASE
+    assert onsets[0].witnessed
+    # The first sample more than release_threshold from the held angle.
+    moved = [s for s in samples if abs(s.theta - config.theta0) > detector.release_threshold]
+    assert onsets[0].sample == moved[0]
+    assert onsets[0].sample.t > samples[40].t
+
+
+def test_a_held_link_never_starts_the_run(paper_config):
+    config = paper_config('paper_sim_stable')
+    detector, _ = detector_for(config)
+    # Encoder noise of a count or two stays below the threshold.
+    samples = [JointSample(k * PERIOD, config.theta0 + (k % 3) * 4e-4, 0.0) for k in range(300)]
+    assert feed(detector, samples) == []
+
+
+def test_the_release_threshold_is_a_setting(paper_config):
+    config = paper_config('paper_sim_stable')
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    samples = held_then_released(config.theta0, 10, 100)
+    firsts = []
+    for threshold in (1e-3, 1e-2):
+        detector = OnsetDetector(1e-6, release_threshold=threshold)
+        detector.arm(config.geometry, forces)
+        firsts.append(feed(detector, samples)[0].sample.t)
+    assert firsts[0] < firsts[1]
+
+
+def test_a_tracker_on_an_encoder_converges_timed_from_the_release(paper_config):
+    config = paper_config('paper_sim_stable')
+    analysis = analyse(config, with_stable_set=False)
+    tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    tracker.command(analysis, config.geometry, config.dynamics)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    rig.set_tensions(analysis.tensions)
+    rig.hold()
+    release_at = 1.0
+    for k in range(2000):
+        t = k / 100.0
+        if abs(t - release_at) < 1e-9:
+            rig.release()
+        theta, omega = rig.advance(t)
+        tracker.update(t, theta, omega)  # an encoder: no effort
+        assert tracker.state in ('waiting', 'converging', 'converged')
+        if t < release_at:
+            assert tracker.state == 'waiting'
+    assert tracker.state == 'converged'
+    assert tracker.settling_from is SettlingFrom.RELEASE
+    # From rest the link needs a moment to move release_threshold (0.01 rad):
+    # with these weights, theta - theta0 = P' t^2 / 2I reaches it in about 0.17 s.
+    assert release_at < tracker.run_started < release_at + 0.3
 
 
 def test_an_effort_within_tolerance_shows_the_command(paper_config):
@@ -402,14 +467,14 @@ def test_runs_are_numbered(paper_config):
     analysis = analyse(config, with_stable_set=False)
     tracker = ConvergenceTracker(1e-3, 0.2, 1e-3)
     assert tracker.run == 0
-    tracker.update(0.0, config.theta_d, 0.0)
+    loaded(tracker, 0.0, config.theta_d, 0.0)
     tracker.mark_stale()
-    tracker.update(0.01, config.theta_d, 0.0)  # back, but no command: still no run
+    loaded(tracker, 0.01, config.theta_d, 0.0)  # back, but no command: still no run
     assert tracker.run == 0
     tracker.command(analysis, config.geometry, config.dynamics)
     assert tracker.run == 1
     for k in range(2, 40):
-        state = tracker.update(k * 0.01, config.theta_d, 0.0)
+        state = loaded(tracker, k * 0.01, config.theta_d, 0.0)
         assert state in (RunState.CONVERGING, RunState.CONVERGED)
     assert tracker.state is RunState.CONVERGED
     assert tracker.run == 1  # joint states do not start runs
@@ -419,17 +484,17 @@ def test_runs_are_numbered(paper_config):
     tracker.command(analyse(config, theta_d=0.3, with_stable_set=False), config.geometry,
                     config.dynamics)
     assert tracker.run == 2
-    tracker.update(0.5, 0.3, 0.0)
+    loaded(tracker, 0.5, 0.3, 0.0)
     tracker.mark_stale()
     assert tracker.run == 2 and tracker.state is RunState.STALE
-    tracker.update(0.6, 0.3, 0.0)
+    loaded(tracker, 0.6, 0.3, 0.0)
     assert tracker.run == 3 and tracker.state is RunState.CONVERGING
-    tracker.update(0.1, 0.3, 0.0)  # the clock went back: the rig restarted
+    loaded(tracker, 0.1, 0.3, 0.0)  # the clock went back: the rig restarted
     assert tracker.run == 4
-    tracker.update(0.2, 0.3, 0.0)
+    loaded(tracker, 0.2, 0.3, 0.0)
     assert tracker.run == 4
     tracker.mark_stale()
-    tracker.update(0.0, 0.3, 0.0)  # stale, and back with a restarted clock: one new run
+    loaded(tracker, 0.0, 0.3, 0.0)  # stale, and back with a restarted clock: one new run
     assert tracker.run == 5
     assert tracker.state is RunState.CONVERGING
 

@@ -20,7 +20,7 @@ from conftest import executable, wait_until
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 
-NODES = ('sim_rig', 'commander', 'stability_monitor')
+NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver')
 # A stop must take at most 2 s; the wait allows for a loaded machine's scheduling.
 STOP_WAIT = 10.0
 
@@ -92,6 +92,14 @@ def test_a_busy_node_stops_within_the_grace_period(tmp_path):
     ('commander', {'thetad': 0.3}, 'thetad: unknown parameter: no musculo_ros node has it '
                                    '(did you mean theta_d?)'),
     ('sim_rig', {'geometry__LO': 0.3}, 'geometry.LO: unknown parameter'),
+    ('sim_rig', {'encoder_output': 'serial'},
+     "encoder_output: must be one of joint_states, can, got 'serial'"),
+    ('encoder_driver', {'encoder__protocol': 'canopen'},
+     "encoder.protocol: must be one of cia406, dbc, got 'canopen'"),
+    ('encoder_driver', {'encoder__node_id': 200},
+     'encoder.node_id: must lie in [1, 127], got 200'),
+    ('encoder_driver', {'encoder__protocol': 'dbc'}, 'encoder.dbc_file: the dbc protocol needs'),
+    ('encoder_driver', {'can__options': 'port'}, "can.options: expected name=value, got 'port'"),
 ])
 def test_bad_parameters_end_the_node_with_one_line(tmp_path, name, arguments, message):
     node = NodeProcess(name, ros_arguments(**arguments), log_dir=tmp_path)
@@ -119,6 +127,18 @@ def test_a_bad_parameter_file_ends_the_node_with_one_line(tmp_path, name, conten
     assert message in output and str(path) in output
     assert 'Traceback' not in output
     assert len(output.strip().splitlines()) == 1, output
+
+
+def test_the_encoder_driver_shuts_its_bus_down_and_exits_0(tmp_path):
+    node = NodeProcess('encoder_driver', ros_arguments(
+        can__interface='udp_multicast', can__channel='239.74.200.7',
+        can__options=f'port={random.randint(20000, 60000)},hop_limit=0'), log_dir=tmp_path)
+    try:
+        # Up, its bus open, and waiting for an encoder that is not there.
+        assert wait_until(lambda: 'it is started once it is heard' in node.output())
+    finally:
+        assert node.stop(signal.SIGTERM) == 0
+    assert 'Traceback' not in node.output()
 
 
 def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, config_dir):

@@ -10,7 +10,7 @@ import musculo_ros
 import pytest
 
 EXECUTABLES = ('sim_rig', 'commander', 'stability_monitor', 'stability_report',
-               'closed_loop_demo')
+               'closed_loop_demo', 'encoder_driver')
 
 
 def test_tests_run_against_the_install_tree():
@@ -26,16 +26,18 @@ def test_executables_are_where_ros2_run_looks(name):
 def test_share_holds_manifest_config_and_launch():
     share = pathlib.Path(get_package_share_directory('musculo_ros'))
     assert (share / 'package.xml').is_file()
-    for source in (REPO / 'config').glob('*.yaml'):
+    for source in [*(REPO / 'config').glob('*.yaml'), *(REPO / 'config').glob('*.dbc')]:
         assert (share / 'config' / source.name).read_text() == source.read_text()
-    assert (share / 'launch' / 'sim.launch.py').is_file()
+    for source in (REPO / 'launch').glob('*.launch.py'):
+        assert (share / 'launch' / source.name).read_text() == source.read_text()
 
 
 def _launch_nodes(path):
     """Return the keyword arguments of every launch_ros Node(...) in a launch file."""
     nodes = []
     for call in ast.walk(ast.parse(path.read_text())):
-        if isinstance(call, ast.Call) and getattr(call.func, 'id', None) == 'Node':
+        name = getattr(getattr(call, 'func', None), 'id', None)
+        if isinstance(call, ast.Call) and name in ('Node', 'LifecycleNode'):
             nodes.append({kw.arg: kw.value for kw in call.keywords})
     return nodes
 
@@ -80,3 +82,27 @@ def _default_of(path, argument):
             value = next(kw.value for kw in call.keywords if kw.arg == 'default_value')
             return assignments[value.id] if isinstance(value, ast.Name) else value
     raise AssertionError(f'no DeclareLaunchArgument {argument!r} in {path}')
+
+
+def _evaluate_default(path, argument):
+    """Evaluate ``argument``'s default as the launch file would, with the real ament index."""
+    namespace = {'os': os, 'get_package_share_directory': get_package_share_directory}
+    namespace['config'] = os.path.join(get_package_share_directory('musculo_ros'), 'config')
+    return pathlib.Path(eval(compile(ast.Expression(_default_of(path, argument)), str(path),
+                                     'eval'), namespace))
+
+
+def test_rig_launch_file_starts_the_hardware_path():
+    share = pathlib.Path(get_package_share_directory('musculo_ros'))
+    path = share / 'launch' / 'rig.launch.py'
+    compile(path.read_text(), str(path), 'exec')
+    nodes = _launch_nodes(path)
+    assert sorted(n['executable'].value for n in nodes) == \
+        ['commander', 'encoder_driver', 'stability_monitor']
+    for node in nodes:
+        assert node['package'].value == 'musculo_ros'
+        executable(node['executable'].value)
+    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d'}
+    assert _evaluate_default(path, 'params_file') == share / 'config' / 'paper_rig_stable.yaml'
+    assert _evaluate_default(path, 'encoder_params') == share / 'config' / 'encoder_cia406.yaml'
+    assert (share / 'config' / 'joint_encoder.dbc').is_file()

@@ -9,6 +9,7 @@ import sys
 
 from conftest import REPO
 import musculo_ros
+import musculo_ros.can
 import musculo_ros.core
 import musculo_ros.nodes
 import musculo_ros.tools
@@ -16,14 +17,15 @@ import pytest
 
 # Top-level names of the ROS Python stack that the core must do without.
 ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
-               'builtin_interfaces', 'rosgraph_msgs')
-CORE_MODULES = ('config', 'convergence', 'dynamics', 'errors', 'model', 'monitor_rules', 'ramp',
-                'stability')
-NODE_MODULES = ('commander', 'entry_points', 'node_support', 'shutdown', 'sim_rig',
-                'stability_monitor', 'topics')
+               'builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs', 'std_srvs')
+CORE_MODULES = ('config', 'convergence', 'dynamics', 'encoder', 'errors', 'model',
+                'monitor_rules', 'ramp', 'stability')
+CAN_MODULES = ('bus', 'cia406', 'protocols', 'sim_encoder')
+NODE_MODULES = ('commander', 'encoder_driver', 'entry_points', 'node_support', 'shutdown',
+                'sim_rig', 'stability_monitor', 'topics')
 TOOL_MODULES = ('closed_loop', 'closed_loop_demo', 'stability_report')
 TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
-                       'monitor_rules', 'ramp')
+                       'monitor_rules', 'ramp', 'encoder')
 
 # Run in a fresh interpreter: make the ROS stack unimportable, import every
 # module of musculo_ros.core, then show that the block works on the nodes.
@@ -44,11 +46,12 @@ class NoRos:
 already = sorted(m for m in sys.modules
                  if m.partition('.')[0].startswith('rclpy') or m.partition('.')[0] in BLOCKED)
 sys.meta_path.insert(0, NoRos())
-import musculo_ros.core
+import musculo_ros.can, musculo_ros.core
 imported = []
-for info in pkgutil.walk_packages(musculo_ros.core.__path__, 'musculo_ros.core.'):
-    importlib.import_module(info.name)
-    imported.append(info.name)
+for package in (musculo_ros.core, musculo_ros.can):
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + '.'):
+        importlib.import_module(info.name)
+        imported.append(info.name)
 try:
     import musculo_ros.nodes.topics  # noqa: F401
     nodes_blocked = False
@@ -83,17 +86,20 @@ def modules_of(package):
     return sorted(info.name for info in pkgutil.iter_modules(package.__path__))
 
 
-def test_the_core_imports_without_ros():
+def test_the_core_and_the_can_codecs_import_without_ros():
     result = run_python(WITHOUT_ROS.format(blocked=ROS_MODULES))
     assert result['already'] == []  # nothing of ROS loaded before the block
-    imported = {name.rpartition('.')[2] for name in result['imported']}
-    assert imported == set(modules_of(musculo_ros.core))
-    assert set(CORE_MODULES) <= imported
+    imported = set(result['imported'])
+    assert imported == {f'musculo_ros.core.{m}' for m in modules_of(musculo_ros.core)} | {
+        f'musculo_ros.can.{m}' for m in modules_of(musculo_ros.can)}
+    assert {f'musculo_ros.core.{m}' for m in CORE_MODULES} <= imported
+    assert {f'musculo_ros.can.{m}' for m in CAN_MODULES} <= imported
     assert result['nodes_blocked'], 'the block let musculo_ros.nodes.topics import ROS'
 
 
 def test_the_packages_hold_the_modules_of_the_layout():
     assert set(CORE_MODULES) <= set(modules_of(musculo_ros.core))
+    assert set(CAN_MODULES) <= set(modules_of(musculo_ros.can))
     assert set(NODE_MODULES) <= set(modules_of(musculo_ros.nodes))
     assert set(TOOL_MODULES) <= set(modules_of(musculo_ros.tools))
 
@@ -113,4 +119,10 @@ def test_the_entry_points_stay_light():
 @pytest.mark.parametrize('module', TESTED_CORE_MODULES)
 def test_core_modules_have_their_test_files(module):
     assert module in modules_of(musculo_ros.core)
+    assert (REPO / 'test' / f'test_{module}.py').is_file()
+
+
+@pytest.mark.parametrize('module', ('cia406', 'protocols', 'bus', 'sim_encoder'))
+def test_can_modules_have_their_test_files(module):
+    assert module in modules_of(musculo_ros.can)
     assert (REPO / 'test' / f'test_{module}.py').is_file()

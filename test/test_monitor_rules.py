@@ -5,10 +5,10 @@ import math
 from musculo_ros.core.config import config_from_parameters
 from musculo_ros.core.convergence import ConvergenceTracker, RunState
 from musculo_ros.core.dynamics import PenalisedRig
-from musculo_ros.core.model import internal_force, potential_slope
+from musculo_ros.core.model import internal_force, joint_torque, potential_slope
 from musculo_ros.core.monitor_rules import (
     classify_command, CommandKind, Level, level_and_message, MISMATCH_PATIENCE, MismatchWatch,
-    run_key, status_of_session, status_values, text)
+    run_key, several_sources, status_of_session, status_values, text)
 from musculo_ros.core.stability import analyse
 import numpy as np
 import pytest
@@ -16,8 +16,16 @@ import pytest
 STATUS_KEYS = ('session', 'run', 'run_started', 'state', 'theta_d', 'theta', 'error',
                'theorem_holds', 'exact_verdict', 'stiffness', 'settling_time', 'settling_from',
                'consistent', 'prediction', 'tensions', 'basin', 'resting_place',
-               'parameter_mismatch')
+               'parameter_mismatch', 'joint_state_publishers')
 WAITING = 'waiting for joint states and a command'
+
+
+def loaded(tracker, t, theta, omega):
+    """Feed a joint state whose effort shows the tensions commanded (none before a command)."""
+    analysis = tracker.analysis
+    effort = None if analysis is None else float(
+        joint_torque(tracker._geometry, theta, analysis.tensions))
+    return tracker.update(t, theta, omega, effort)
 
 
 def v(config, theta_d=None):
@@ -255,10 +263,10 @@ def test_leaving_the_basin_is_an_error_contradicting_the_prediction(paper_config
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
     tracker.command(analysis, config.geometry, config.dynamics)
     assert analysis.theorem.interval is None  # stable, yet not guaranteed by thm:sc
-    tracker.update(0.0, -0.7, 0.0)
+    loaded(tracker, 0.0, -0.7, 0.0)
     assert level_and_message(tracker) == (
         Level.WARN, 'converging; theta_d not guaranteed by thm:sc')
-    tracker.update(0.01, analysis.basin[1] + 0.05, 0.0)
+    loaded(tracker, 0.01, analysis.basin[1] + 0.05, 0.0)
     assert level_and_message(tracker) == (Level.ERROR, 'diverged, contradicting the prediction')
 
 
@@ -268,9 +276,9 @@ def test_stale_is_an_error_whatever_the_run(paper_config):
     tracker.mark_stale()
     assert level_and_message(tracker) == (Level.ERROR, 'stale: no joint states')
     tracker.command(analyse(config, with_stable_set=False), config.geometry, config.dynamics)
-    tracker.update(0.0, config.theta_d, 0.0)
+    loaded(tracker, 0.0, config.theta_d, 0.0)
     for k in range(1, 40):
-        tracker.update(k * 0.01, config.theta_d, 0.0)
+        loaded(tracker, k * 0.01, config.theta_d, 0.0)
     assert level_and_message(tracker) == (Level.OK, 'converged as predicted')
     tracker.mark_stale()
     assert level_and_message(tracker) == (Level.ERROR, 'stale: no joint states')
@@ -309,7 +317,10 @@ def test_status_values_of_a_converged_run(paper_config):
     assert values['exact_verdict'] == 'asymptotically_stable'
     assert values['resting_place'] == 'none'
     assert values['parameter_mismatch'] == 'false'
+    assert values['joint_state_publishers'] == 'none'
     assert status_values(tracker, 'abc123', mismatched=True)['parameter_mismatch'] == 'true'
+    assert status_values(tracker, 'abc123', publishers=('/sim_rig',))[
+        'joint_state_publishers'] == '/sim_rig'
     tensions = [float(x) for x in values['tensions'].split()]
     assert tensions == pytest.approx(list(v(config)), rel=1e-6)
     assert float(values['stiffness']) > 0.0
@@ -333,7 +344,7 @@ def test_the_run_key_counts_commands(paper_config):
     for n, theta_d in enumerate((0.1, 0.2, 0.2, 0.3), start=1):
         tracker.command(analyse(config, theta_d=theta_d, with_stable_set=False),
                         config.geometry, config.dynamics)
-        tracker.update(n * 0.01, theta_d, 0.0)
+        loaded(tracker, n * 0.01, theta_d, 0.0)
         assert status_values(tracker, 'sess')['run'] == run_key('sess', n) == f'sess/{n}'
 
 
@@ -371,3 +382,20 @@ def test_a_status_belongs_to_its_own_session_only(paper_config):
 ])
 def test_text(value, expected):
     assert text(value) == expected
+
+
+# --- one source of joint states -------------------------------------------------------
+
+def test_one_publisher_of_joint_states_is_no_error():
+    assert several_sources(()) is None
+    assert several_sources(('/sim_rig',)) is None
+    assert several_sources(('/sim_rig', '/sim_rig')) is None  # one node, two publishers
+
+
+def test_two_publishers_of_joint_states_are_an_error_naming_both(paper_config):
+    message = several_sources(('/sim_rig', '/encoder_driver'))
+    assert '/encoder_driver' in message and '/sim_rig' in message
+    config = paper_config('paper_sim_stable')
+    tracker, _ = run_config(config, 8.0, command_at=0.5)
+    assert level_and_message(tracker)[0] is Level.OK
+    assert level_and_message(tracker, sources_error=message) == (Level.ERROR, message)

@@ -31,6 +31,7 @@ class ParamSpec:
     description: str
     minimum: float = None
     maximum: float = None
+    choices: tuple = None  # the values a string parameter may take
 
     @property
     def kind(self):
@@ -82,6 +83,10 @@ RIG_PARAMETERS = (
 )
 
 COMMANDER_PARAMETERS = (
+    ParamSpec('control.actuation', 'weights', '-',
+              'what makes the tensions: weights (the setpoints tell the experimenter the '
+              'masses to hang) or actuators (the setpoints drive them)',
+              choices=('weights', 'actuators')),
     ParamSpec('publish_rate', 50.0, 'Hz', 'rate at which the setpoints are republished',
               0.1, 1000.0),
     ParamSpec('ramp_time', 0.0, 's',
@@ -101,6 +106,71 @@ SIM_RIG_PARAMETERS = (
               'sample time)', 1.0, 1000.0),
     ParamSpec('initial_tensions', [0.0, 0.0], 'N',
               'tensions [F1, F2] applied from t = 0 until the first setpoint (default: limp)'),
+    ParamSpec('encoder_output', 'joint_states', '-',
+              'joint_states: publish /joint_states; can: behave as a CiA 406 encoder on the '
+              'CAN bus of the can.* and encoder.* parameters instead',
+              choices=('joint_states', 'can')),
+    ParamSpec('hold_until_release', False, '-',
+              'hold the link at theta0 until the release service is called (the '
+              "experimenter's hand)"),
+)
+
+# The CAN bus, shared by encoder_driver and by sim_rig on encoder_output:=can.
+CAN_PARAMETERS = (
+    ParamSpec('can.interface', 'socketcan', '-',
+              'python-can interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...'),
+    ParamSpec('can.channel', 'can0', '-', 'python-can channel (can0, PCAN_USBBUS1, a group '
+              'address for udp_multicast, ...)'),
+    ParamSpec('can.bitrate', 1000000, 'bit/s',
+              'bit rate, for the interfaces that set it (0: leave it as it is)', 0, 8000000),
+    ParamSpec('can.options', '', '-',
+              'further python-can bus arguments, "name=value" separated by commas '
+              '(udp_multicast: "port=43113,hop_limit=0")'),
+)
+
+# The encoder: protocol, scaling, and what the driver watches.
+ENCODER_PARAMETERS = (
+    ParamSpec('encoder.protocol', 'cia406', '-',
+              'cia406: a CANopen encoder (TPDO1, NMT, SDO); dbc: a frame described by a DBC '
+              'file', choices=('cia406', 'dbc')),
+    ParamSpec('encoder.node_id', 1, '-', 'CANopen node id of the encoder', 1, 127),
+    ParamSpec('encoder.nmt_start', True, '-',
+              'send NMT "start remote node" at start-up and after a reboot of the encoder'),
+    ParamSpec('encoder.cyclic_period_ms', 2, 'ms',
+              'cyclic timer of TPDO1 (object 0x6200) written at start-up (0: leave it)',
+              0, 65535),
+    ParamSpec('encoder.signed', False, '-', 'the position in TPDO1 is I32 (else U32)'),
+    ParamSpec('encoder.dbc_file', '', '-', 'DBC file of the dbc protocol'),
+    ParamSpec('encoder.dbc_message', 'JointEncoder', '-', 'message of the DBC file to decode'),
+    ParamSpec('encoder.dbc_signal', 'position_counts', '-',
+              'signal of that message holding the position in counts'),
+    ParamSpec('encoder.counts_per_revolution', 16384, 'counts/rev',
+              'encoder counts per revolution of the joint', 1, 2 ** 31 - 1),
+    ParamSpec('encoder.direction', 1, '-',
+              '+1 or -1: the sign of the joint angle per count', -1, 1),
+    ParamSpec('encoder.zero_offset', 0.0, 'rad',
+              'joint angle at zero counts (the zero service sets it)', -100.0, 100.0),
+    ParamSpec('encoder.zero_reference', -5.0 * math.pi / 18.0, 'rad',
+              'angle the zero service gives the current position (default: the held '
+              'start angle of the experiment)', -math.pi, math.pi),
+    ParamSpec('encoder.range_counts', 0, 'counts',
+              "the counter's wrap value, across which the angle is unwrapped (0: it never "
+              'wraps)', 0, 2 ** 32),
+    ParamSpec('encoder.velocity_cutoff', 50.0, 'Hz',
+              'cut-off of the low-pass filter on the velocity (0: unfiltered differences)',
+              0.0, 10000.0),
+    ParamSpec('encoder.timeout', 0.5, 's',
+              'no frame for this long is an ERROR, and no joint state goes out', 0.001, 60.0),
+    ParamSpec('encoder.heartbeat_ms', 100, 'ms',
+              "the heartbeat period (0x1017) of sim_rig's simulated encoder (0: none)",
+              0, 65535),
+)
+
+ENCODER_DRIVER_PARAMETERS = CAN_PARAMETERS + ENCODER_PARAMETERS + (
+    ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
+    ParamSpec('autostart', True, '-',
+              'go to active by itself (configure, activate), so that ros2 run alone works'),
+    ParamSpec('diagnostic_rate', 2.0, 'Hz', 'rate of /diagnostics', 0.1, 10.0),
 )
 
 MONITOR_PARAMETERS = (
@@ -117,6 +187,9 @@ MONITOR_PARAMETERS = (
               'wall-clock time without joint states after which the data is stale',
               0.01, 60.0),
     ParamSpec('diagnostic_rate', 2.0, 'Hz', 'rate of /diagnostics', 1.0, 10.0),
+    ParamSpec('release_threshold', 0.01, 'rad',
+              'a rig with no effort in its joint states is timed from the release: the '
+              'first sample this far from the angle it was held at', 1e-6, 1.0),
     ParamSpec('session', '', '-',
               'name of this monitoring session, the first part of the run key of every '
               'status (empty: a random one)'),
@@ -124,7 +197,9 @@ MONITOR_PARAMETERS = (
 
 # Every parameter some node of the package declares: a name outside these
 # (a typo such as thetad) is an error, wherever it is given.
-ALL_PARAMETERS = RIG_PARAMETERS + COMMANDER_PARAMETERS + SIM_RIG_PARAMETERS + MONITOR_PARAMETERS
+ALL_PARAMETERS = (RIG_PARAMETERS + COMMANDER_PARAMETERS + SIM_RIG_PARAMETERS + MONITOR_PARAMETERS
+                  + tuple(spec for spec in ENCODER_DRIVER_PARAMETERS
+                          if spec.name not in ('joint_name', 'diagnostic_rate')))
 
 # Parameters a parameter file must give for the stability report: a case
 # is described by all of its geometry, dynamics, control and target.
@@ -201,11 +276,17 @@ def check_value(spec, value):
                 isinstance(x, float) and math.isfinite(x) and x >= 0.0 for x in value):
             raise InvalidParameter(spec.name, f'must be {len(spec.default)} finite, non-negative '
                                               f'numbers in {spec.unit}, got {list(value)}')
+    elif spec.kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise InvalidParameter(spec.name, f'must be an integer in {spec.unit}, got {value!r}')
     elif not isinstance(value, spec.kind):
         raise InvalidParameter(spec.name, f'must be of type {spec.kind.__name__}, got {value!r}')
+    if spec.choices is not None and value not in spec.choices:
+        raise InvalidParameter(spec.name, f'must be one of {", ".join(spec.choices)}, '
+                                          f'got {value!r}')
     if spec.minimum is not None and not (spec.minimum <= value <= spec.maximum):
-        raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}] '
-                                          f'{spec.unit}, got {value}')
+        unit = '' if spec.unit == '-' else f' {spec.unit}'
+        raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
+                                          f'{unit}, got {value}')
     return value
 
 

@@ -41,6 +41,7 @@ class SettlingFrom(str, enum.Enum):
     """What the settling time is timed from."""
 
     COMMAND = 'command'
+    RELEASE = 'release'
     FIRST_SAMPLE = 'first joint state'
     AFTER_LOSS = 'first joint state after lost samples'
 
@@ -93,8 +94,8 @@ class Onset:
 
     @property
     def witnessed(self):
-        """Whether the sample right before showed the old tensions (the step was seen)."""
-        return self.settling_from is SettlingFrom.COMMAND
+        """Whether the step was seen: the sample before showed the old tensions, or the hold."""
+        return self.settling_from in (SettlingFrom.COMMAND, SettlingFrom.RELEASE)
 
 
 @dataclass(frozen=True)
@@ -146,15 +147,22 @@ class OnsetDetector:
     Finds where a command took effect in a stream of joint states.
 
     A joint state shows the command applied when its effort equals
-    -<J(theta), F> of the commanded F within ``effort_tolerance`` (a rig
-    that reports no effort shows every command at once). The onset is
-    witnessed (timed from the command) when the sample before it showed
-    other tensions and no more than two sample periods lie between them;
-    otherwise samples were lost at the step, or the stream began loaded.
+    -<J(theta), F> of the commanded F within ``effort_tolerance``. The
+    onset is witnessed (timed from the command) when the sample before it
+    showed other tensions and no more than two sample periods lie between
+    them; otherwise samples were lost at the step, or the stream began
+    loaded.
+
+    A rig that reports no effort (an encoder: the tensions are hanging
+    weights) cannot show the command. Its link is held while the weights
+    are hung and then released: the onset is the release, the first
+    sample more than ``release_threshold`` rad from the angle the link
+    was held at (that of the first sample after the command).
     """
 
-    def __init__(self, effort_tolerance, capacity=RECENT_SAMPLES):
+    def __init__(self, effort_tolerance, capacity=RECENT_SAMPLES, release_threshold=1e-2):
         self.effort_tolerance = effort_tolerance
+        self.release_threshold = release_threshold
         self._recent = collections.deque(maxlen=capacity)
         self._geometry = None
         self._armed = []  # the tensions of the command: one, or the setpoints of a ramp
@@ -213,12 +221,15 @@ class OnsetDetector:
     def rearm(self):
         """Look for the onset of the same tensions again (a new run of one command)."""
         self._last_before = None
+        self._held_at = None
         self.onset = None
 
     def observe(self, sample):
         """Take one sample; return the :class:`Onset` if this is it, else None."""
         if self.onset is not None or not self._armed:
             return None
+        if sample.effort is None:
+            return self._observe_release(sample)
         if sample.effort is not None and math.isfinite(sample.effort) and not self.applied(
                 sample):
             self._last_before = sample.t
@@ -230,6 +241,14 @@ class OnsetDetector:
         else:
             origin = SettlingFrom.AFTER_LOSS
         self.onset = Onset(sample, origin)
+        return self.onset
+
+    def _observe_release(self, sample):
+        if self._held_at is None:
+            self._held_at = sample.theta
+        if abs(sample.theta - self._held_at) <= self.release_threshold:
+            return None
+        self.onset = Onset(sample, SettlingFrom.RELEASE)
         return self.onset
 
     def applied(self, sample):
@@ -349,11 +368,12 @@ class ConvergenceTracker:
     command is seen the run is ``waiting``.
     """
 
-    def __init__(self, tolerance, settle_window, rest_velocity, effort_tolerance=1e-6):
+    def __init__(self, tolerance, settle_window, rest_velocity, effort_tolerance=1e-6,
+                 release_threshold=1e-2):
         self.tolerance = tolerance
         self.settle_window = settle_window
         self.rest_velocity = rest_velocity
-        self.detector = OnsetDetector(effort_tolerance)
+        self.detector = OnsetDetector(effort_tolerance, release_threshold=release_threshold)
         self.analysis = None
         self.machine = None
         self.run = 0

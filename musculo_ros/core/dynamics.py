@@ -48,7 +48,9 @@ class PenalisedRig:
     ``advance(t)`` integrates up to ``t`` (times must not decrease) and
     returns ``(theta, omega)`` at exactly ``t``; ``set_tensions(F, t)``
     applies new tensions from time ``t`` on. Tensions start at zero: the
-    rig is limp until it is first commanded.
+    rig is limp until it is first commanded. :meth:`hold` keeps the link
+    where it is, at rest, whatever the tensions (the experimenter's hand),
+    until :meth:`release`.
     """
 
     def __init__(self, geometry, dynamics, theta0, omega0, t0=0.0, rtol=1e-10, atol=1e-12):
@@ -58,6 +60,7 @@ class PenalisedRig:
         self.atol = atol
         self.tensions = np.zeros(2)
         self.steps = 0
+        self.held = False
         self._limits = (dynamics.theta_min, dynamics.theta_max)
         self._restart(float(t0), np.array([theta0, omega0], dtype=float))
 
@@ -80,6 +83,18 @@ class PenalisedRig:
         self.tensions = np.array(tensions, dtype=float)
         self._restart(self._time, self._state.copy())
 
+    def hold(self):
+        """Hold the link at its angle, at rest, from now until :meth:`release`."""
+        self.held = True
+        self._state = np.array([self._state[0], 0.0])
+
+    def release(self, at_time=None):
+        """Let go of the link at ``at_time`` (default: now): it starts from rest there."""
+        if at_time is not None:
+            self.advance(at_time)
+        self.held = False
+        self._restart(self._time, self._state.copy())
+
     def advance(self, t, deadline=None):
         """
         Integrate to time ``t`` and return ``(theta, omega)`` there.
@@ -92,6 +107,9 @@ class PenalisedRig:
         """
         if t < self._time:
             raise ValueError(f'time runs forwards: asked for {t} after {self._time}')
+        if self.held:
+            self._time = t
+            return self.state()
         while self._solver.t < t:
             self._step()
             if deadline is not None and self._solver.t < t and time.monotonic() > deadline:

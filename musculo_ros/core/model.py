@@ -213,3 +213,12 @@ def commanded_tensions(geometry, theta_d, muscle1_tension, max_tension):
             f'v({theta_d:.6g}) = ({forces[0]:.4g}, {forces[1]:.4g}) N exceeds '
             f'control.max_tension = {max_tension:.4g} N')
     return forces
+
+
+# Standard gravity (m/s^2): the weights that make the rig's tensions.
+STANDARD_GRAVITY = 9.80665
+
+
+def hanging_mass(tension):
+    """Return the mass (kg) whose weight is ``tension`` (N): F / g, g = 9.80665 m/s^2."""
+    return np.asarray(tension, dtype=float) / STANDARD_GRAVITY

@@ -116,10 +116,28 @@ class MismatchWatch:
         return self.mismatched
 
 
-def level_and_message(tracker, mismatched=False):
+def several_sources(publishers):
+    """
+    Return the ERROR message when more than one node publishes joint states, else None.
+
+    ``publishers`` are the fully qualified names of the nodes publishing
+    ``/joint_states``. Two rigs in one domain (a stray ``sim_rig`` beside
+    ``encoder_driver``, say) interleave their angles: no verdict on that
+    mix would mean anything.
+    """
+    names = sorted(set(publishers))
+    if len(names) <= 1:
+        return None
+    return (f'{len(names)} nodes publish /joint_states ({", ".join(names)}): no verdict on '
+            'a mix of two rigs; stop all but one')
+
+
+def level_and_message(tracker, mismatched=False, sources_error=None):
     """Return the :class:`Level` and message of a run as the tracker sees it."""
     analysis = tracker.analysis
     state = tracker.state
+    if sources_error is not None:
+        return Level.ERROR, sources_error
     if state is RunState.STALE:
         return Level.ERROR, 'stale: no joint states'
     if mismatched:
@@ -150,7 +168,7 @@ def status_of_session(values, session):
         f'{session}/')
 
 
-def status_values(tracker, session, mismatched=False):
+def status_values(tracker, session, mismatched=False, publishers=()):
     """Return the key/values of the status, as strings, in the order published."""
     analysis = tracker.analysis
     state = tracker.state
@@ -176,6 +194,7 @@ def status_values(tracker, session, mismatched=False):
         'resting_place': (tracker.resting_place().value if state is RunState.DIVERGED
                           else 'none'),
         'parameter_mismatch': text(mismatched),
+        'joint_state_publishers': ' '.join(sorted(set(publishers))) or 'none',
     }
 
 

@@ -10,13 +10,21 @@ forward-command convention) at ``publish_rate``, and ``/theta_d``
 ``ros2 param set /commander theta_d 0.3`` re-plans live; a target whose
 tensions would not be positive or would exceed ``control.max_tension`` is
 refused, and the previous setpoint stays.
+
+On the paper's rig the tensions are weights hung on the two lines
+(``control.actuation: weights``, the default): the log and the
+``/diagnostics`` status ``musculo_ros/commander`` then state the mass to
+hang on each line (F/g, g = 9.80665 m/s^2, in grams), and the setpoints
+tell the experimenter, the monitor and the recording what was hung.
+With ``actuators`` they drive the rig's actuators.
 """
 
 import sys
 
 from musculo_ros.core.config import COMMANDER_PARAMETERS, config_from_parameters, RIG_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.model import commanded_tensions, hanging_mass
+from musculo_ros.core.monitor_rules import Level
 from musculo_ros.core.ramp import Ramp
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run, updated_values
@@ -43,11 +51,15 @@ class Commander(Node):
         tensions = self._plan(config)
         self._setpoints = topics.publisher(self, topics.TENSION_SETPOINTS)
         self._theta_d = topics.publisher(self, topics.THETA_D)
+        self._diagnostics = topics.publisher(self, topics.DIAGNOSTICS)
+        self._actuation = values['control.actuation']
+        self._target = (config.theta_d, tensions)
         # The ramp starts from zero: a rig that was limp takes the load gradually.
         self._ramp = Ramp(np.zeros(2), tensions, values['ramp_time'],
                           lead=1.0 / values['publish_rate'])
         self._publish_target(config.theta_d, tensions)
         self._timer = self.create_timer(1.0 / values['publish_rate'], self._publish_setpoint)
+        self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _now(self):
@@ -59,10 +71,26 @@ class Commander(Node):
                                   config.control.muscle1_tension, config.control.max_tension)
 
     def _publish_target(self, theta_d, tensions):
+        self._target = (theta_d, tensions)
         self._theta_d.publish(topics.theta_d_message(theta_d))
+        grams = 1e3 * hanging_mass(tensions)
+        hang = (f': hang {grams[0]:.1f} g on line 1 and {grams[1]:.1f} g on line 2'
+                if self._actuation == 'weights' else '')
         self.get_logger().info(
             f'theta_d = {theta_d:.6f} rad -> v(theta_d) = ({tensions[0]:.4f}, '
-            f'{tensions[1]:.4f}) N')
+            f'{tensions[1]:.4f}) N{hang}')
+
+    def _publish_diagnostics(self):
+        theta_d, tensions = self._target
+        grams = 1e3 * hanging_mass(tensions)
+        values = {'theta_d': f'{theta_d:.9g}', 'actuation': self._actuation,
+                  'muscle1_tension': f'{tensions[0]:.6g}', 'muscle2_tension': f'{tensions[1]:.6g}',
+                  'muscle1_mass_g': f'{grams[0]:.1f}', 'muscle2_mass_g': f'{grams[1]:.1f}'}
+        text = (f'hang {grams[0]:.1f} g and {grams[1]:.1f} g' if self._actuation == 'weights'
+                else f'commanding {tensions[0]:.4f} N and {tensions[1]:.4f} N')
+        self._diagnostics.publish(topics.diagnostics_message(
+            self.get_clock().now().to_msg(), int(Level.OK), text, values,
+            name=topics.COMMANDER_STATUS_NAME))
 
     def _publish_setpoint(self):
         self._setpoints.publish(topics.setpoint_message(self._ramp.at(self._now())))

@@ -39,6 +39,11 @@ def commander():
     return _run('musculo_ros.nodes.commander')
 
 
+def encoder_driver():
+    """``ros2 run musculo_ros encoder_driver``."""
+    return _run('musculo_ros.nodes.encoder_driver')
+
+
 def sim_rig():
     """``ros2 run musculo_ros sim_rig``."""
     return _run('musculo_ros.nodes.sim_rig')

@@ -20,7 +20,8 @@ from musculo_ros.core.config import (ALL_PARAMETERS, check_value, config_from_pa
                                      load_parameter_file, RIG_PARAMETERS)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import shutdown
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType)
 import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -49,6 +50,12 @@ def descriptor(spec, read_only=False):
         result.floating_point_range = [FloatingPointRange(
             from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]
         result.additional_constraints = f'in [{spec.minimum:g}, {spec.maximum:g}]{unit}'
+    elif spec.kind is int and spec.minimum is not None:
+        result.integer_range = [IntegerRange(from_value=int(spec.minimum),
+                                             to_value=int(spec.maximum), step=1)]
+        result.additional_constraints = f'in [{spec.minimum}, {spec.maximum}]{unit}'
+    if spec.choices is not None:
+        result.additional_constraints = f'one of {", ".join(spec.choices)}'
     return result
 
 
@@ -78,8 +85,9 @@ def declare_parameters(node, specs, live=()):
         except InvalidParameterValueException as error:
             found = re.search(r'Invalid parameter value \((.*)\) for parameter', str(error))
             got = f', got {found.group(1)}' if found else ''
+            unit = '' if spec.unit == '-' else f' {spec.unit}'
             raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
-                                              f' {spec.unit}{got}') from None
+                                              f'{unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
         values[spec.name] = (list(parameter.value) if spec.kind is list

@@ -16,6 +16,15 @@ the start), for runs that must be compared with a solution from t = 0.
 A setpoint above ``control.max_tension`` is dropped, as the commander
 would refuse it.
 
+With ``encoder_output:=can`` it publishes no joint states: it is the
+rig's CiA 406 encoder on the CAN bus of the ``can.*`` parameters
+(:class:`musculo_ros.can.sim_encoder.SimulatedEncoder`: boot-up,
+heartbeat, NMT, SDO, and TPDO1 with the angle quantised to
+``encoder.counts_per_revolution``), so that ``encoder_driver`` reads it
+as it reads the real one. ``hold_until_release`` holds the link at
+``theta0`` until the ``~/release`` service (``std_srvs/Trigger``) lets
+go, as the experimenter's hand does.
+
 The loop runs on the steady clock: simulated time is wall time since
 start times the real-time factor, so it does not drift. Samples lie on
 the grid k / rate of simulated time, each the integrator's state at
@@ -31,12 +40,18 @@ import math
 import sys
 import time
 
-from musculo_ros.core.config import SIM_RIG_PARAMETERS
+from musculo_ros.can.bus import bus_options, open_bus
+from musculo_ros.can.cia406 import NMT_COB_ID, SDO_RX_BASE
+from musculo_ros.can.sim_encoder import SimulatedEncoder
+from musculo_ros.core.config import CAN_PARAMETERS, ENCODER_PARAMETERS, SIM_RIG_PARAMETERS
 from musculo_ros.core.dynamics import PenalisedRig
+from musculo_ros.core.encoder import EncoderScaling
+from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from std_srvs.srv import Trigger
 
 
 # Wall seconds the simulation may fall behind before it slows down: a burst
@@ -47,6 +62,14 @@ MAX_LAG = 0.25
 MIN_TICK = 1e-3
 # Longest one callback may integrate (s of wall time).
 _TICK_BUDGET = 0.05
+# What the simulated encoder takes of the encoder.* parameters.
+_ENCODER_NAMES = ('encoder.node_id', 'encoder.signed', 'encoder.counts_per_revolution',
+                  'encoder.direction', 'encoder.zero_offset', 'encoder.range_counts',
+                  'encoder.heartbeat_ms')
+_ENCODER_SPECS = CAN_PARAMETERS + tuple(spec for spec in ENCODER_PARAMETERS
+                                        if spec.name in _ENCODER_NAMES)
+# In the tension schedule: the link is let go here.
+RELEASE = 'release'
 
 
 class SimRig(Node):
@@ -57,7 +80,7 @@ class SimRig(Node):
     def __init__(self, **options):
         # options (context, parameter_overrides, ...) are for in-process tests.
         super().__init__('sim_rig', **options)
-        config, values = declare_rig(self, SIM_RIG_PARAMETERS)
+        config, values = declare_rig(self, SIM_RIG_PARAMETERS + _ENCODER_SPECS)
         self._rtf = values['real_time_factor']
         self._joint_name = values['joint_name']
         self._max_tension = config.control.max_tension
@@ -67,7 +90,12 @@ class SimRig(Node):
         # Stamps: simulated time itself when we are the clock, else wall time.
         self._epoch = 0.0 if values['publish_clock'] else time.time()
         self._wall_start = time.monotonic()
-        self._joint_states = topics.publisher(self, topics.JOINT_STATES)
+        if values['hold_until_release']:
+            self._rig.hold()
+            self.create_service(Trigger, '~/release', self._on_release)
+        self._encoder = self._can_encoder(values) if values['encoder_output'] == 'can' else None
+        self._joint_states = (None if self._encoder
+                              else topics.publisher(self, topics.JOINT_STATES))
         self._clock = (topics.publisher(self, topics.CLOCK) if values['publish_clock']
                        else None)
         self._clock_period = 1.0 / values['clock_rate']
@@ -77,12 +105,49 @@ class SimRig(Node):
         self._next_sample = 0
         self._published = None  # simulated time of the newest sample out
         self._lagged = 0.0  # simulated seconds the run was held back
-        self._pending = collections.deque()  # (simulated time, tensions) still to apply
+        self._pending = collections.deque()  # (simulated time, tensions or RELEASE) to apply
         self.create_timer(max(1.0 / (self._rate * self._rtf), MIN_TICK), self._tick,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
-            f'real-time factor {self._rtf:g}' + (', publishing /clock' if self._clock else ''))
+            f'real-time factor {self._rtf:g}' + (', publishing /clock' if self._clock else '')
+            + (f', as CiA 406 encoder {self._encoder.node_id} on {values["can.interface"]} '
+               f'{values["can.channel"]}' if self._encoder else '')
+            + (', holding the link until ~/release' if self._rig.held else ''))
+
+    @staticmethod
+    def _can_encoder(values):
+        scaling = EncoderScaling(values['encoder.counts_per_revolution'],
+                                 values['encoder.direction'], values['encoder.zero_offset'],
+                                 values['encoder.range_counts'])
+        node_id = values['encoder.node_id']
+        try:
+            bus = open_bus(values['can.interface'], values['can.channel'], values['can.bitrate'],
+                           bus_options(values['can.options']), (NMT_COB_ID, SDO_RX_BASE + node_id))
+        except Exception as error:  # any interface's failure to open
+            raise InvalidParameter('can.interface', f'cannot open {values["can.interface"]} '
+                                                    f'{values["can.channel"]}: {error}') from None
+        encoder = SimulatedEncoder(bus, node_id, scaling, values['encoder.signed'],
+                                   values['encoder.heartbeat_ms'])
+        encoder.start()
+        return encoder
+
+    def destroy_node(self):
+        if self._encoder is not None:
+            self._encoder.stop()
+        return super().destroy_node()
+
+    def _on_release(self, request, response):
+        if not self._rig.held or any(item is RELEASE for _, item in self._pending):
+            response.success, response.message = False, 'the link is not held'
+            return response
+        at_time = max(self.sim_time(), self._rig.time,
+                      self._pending[-1][0] if self._pending else 0.0)
+        self._pending.append((at_time, RELEASE))
+        response.success = True
+        response.message = f'released at t = {at_time:.6f} s (simulated)'
+        self.get_logger().info(response.message)
+        return response
 
     def sim_time(self):
         """Return simulated seconds since start."""
@@ -95,7 +160,8 @@ class SimRig(Node):
             self.get_logger().warning(f'dropped a setpoint on /tension_setpoints: {error}',
                                       throttle_duration_sec=topics.WARN_THROTTLE)
             return
-        scheduled = self._pending[-1][1] if self._pending else list(self._rig.tensions)
+        scheduled = next((item for _, item in reversed(self._pending) if item is not RELEASE),
+                         list(self._rig.tensions))
         if scheduled == tensions:
             return
         # The tensions act from the simulated time the setpoint arrived at; the
@@ -118,10 +184,13 @@ class SimRig(Node):
             # Every change due by this sample, in order: several setpoints may
             # arrive between two samples.
             while self._pending and self._pending[0][0] <= sample_time:
-                at_time, tensions = self._pending[0]
+                at_time, change = self._pending[0]
                 if self._rig.advance(at_time, deadline) is None:
                     break
-                self._rig.set_tensions(tensions)
+                if change is RELEASE:
+                    self._rig.release()
+                else:
+                    self._rig.set_tensions(change)
                 self._pending.popleft()
             if self._pending and self._pending[0][0] <= sample_time:
                 break  # out of time before a change: go on at the next tick
@@ -145,8 +214,11 @@ class SimRig(Node):
                 'with rate x real_time_factor)', throttle_duration_sec=5.0)
 
     def _publish_sample(self, sim_time, theta, omega):
-        self._joint_states.publish(topics.joint_state_message(
-            self._epoch + sim_time, self._joint_name, theta, omega, self._rig.torque()))
+        if self._encoder is not None:
+            self._encoder.publish(sim_time, theta)
+        else:
+            self._joint_states.publish(topics.joint_state_message(
+                self._epoch + sim_time, self._joint_name, theta, omega, self._rig.torque()))
         self._published = sim_time
 
     def _publish_clock(self):

@@ -21,7 +21,8 @@ import uuid
 from musculo_ros.core.config import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
 from musculo_ros.core.convergence import ConvergenceTracker, RunState
 from musculo_ros.core.monitor_rules import (classify_command, CommandKind, level_and_message,
-                                            MismatchWatch, status_values, summary_line)
+                                            MismatchWatch, several_sources, status_values,
+                                            summary_line)
 from musculo_ros.core.stability import analyse
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
@@ -30,6 +31,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 _JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_name')
+# How often the ROS graph is asked who publishes /joint_states (s).
+_SOURCES_PERIOD = 0.5
 
 
 class StabilityMonitor(Node):
@@ -45,7 +48,9 @@ class StabilityMonitor(Node):
         self._stale_timeout = values['stale_timeout']
         self.session = values['session'] or uuid.uuid4().hex[:12]
         self._tracker = ConvergenceTracker(values['tolerance'], values['settle_window'],
-                                           values['rest_velocity'], values['effort_tolerance'])
+                                           values['rest_velocity'], values['effort_tolerance'],
+                                           values['release_threshold'])
+        self._joint_state_sources = ()  # the nodes publishing /joint_states, from the ROS graph
         self._mismatch = MismatchWatch()
         self._theta_d = None
         self._tensions = None
@@ -60,6 +65,7 @@ class StabilityMonitor(Node):
         self.create_timer(1.0 / values['diagnostic_rate'], self._publish_diagnostics,
                           clock=steady)
         self.create_timer(min(0.05, self._stale_timeout / 4.0), self._check_stale, clock=steady)
+        self.create_timer(_SOURCES_PERIOD, self._check_sources, clock=steady)
         self.get_logger().info(f'monitoring session {self.session}')
 
     # --- inputs --------------------------------------------------------------
@@ -121,6 +127,16 @@ class StabilityMonitor(Node):
             self._tracker.mark_stale()
             self._log_transition(before, RunState.STALE)
 
+    def _check_sources(self):
+        infos = self.get_publishers_info_by_topic(f'/{topics.JOINT_STATES}')
+        publishers = tuple(sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                   for i in infos}))
+        if publishers != self._joint_state_sources:
+            error = several_sources(publishers)
+            if error is not None:
+                self.get_logger().error(error)
+            self._joint_state_sources = publishers
+
     def _log_transition(self, before, after):
         if after is before:
             return
@@ -138,10 +154,12 @@ class StabilityMonitor(Node):
 
     def status_values(self):
         """Return the key/values of the status as it stands."""
-        return status_values(self._tracker, self.session, self._mismatch.mismatched)
+        return status_values(self._tracker, self.session, self._mismatch.mismatched,
+                             self._joint_state_sources)
 
     def _publish_diagnostics(self):
-        level, text = level_and_message(self._tracker, self._mismatch.mismatched)
+        level, text = level_and_message(self._tracker, self._mismatch.mismatched,
+                                        several_sources(self._joint_state_sources))
         self._diagnostics.publish(topics.diagnostics_message(
             self.get_clock().now().to_msg(), level, text, self.status_values()))
 

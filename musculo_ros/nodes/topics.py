@@ -52,9 +52,16 @@ _CONTRACT = {
 }
 
 
-def publisher(node, topic):
-    """Create ``node``'s publisher of ``topic`` with the topic's type and QoS."""
+def publisher(node, topic, lifecycle=False):
+    """
+    Create ``node``'s publisher of ``topic`` with the topic's type and QoS.
+
+    ``lifecycle``: a managed node's publisher, which sends only while the
+    node is active.
+    """
     message_type, qos = _CONTRACT[topic]
+    if lifecycle:
+        return node.create_lifecycle_publisher(message_type, topic, qos)
     return node.create_publisher(message_type, topic, qos)
 
 
@@ -64,8 +71,10 @@ def subscription(node, topic, callback):
     return node.create_subscription(message_type, topic, callback, qos)
 
 
-# The monitor's one status in /diagnostics.
+# The statuses in /diagnostics: the monitor's, the encoder driver's, the commander's.
 STATUS_NAME = 'musculo_ros/stability'
+ENCODER_STATUS_NAME = 'musculo_ros/encoder'
+COMMANDER_STATUS_NAME = 'musculo_ros/commander'
 HARDWARE_ID = 'musculo_ros_rig'
 
 # At most one warning about dropped messages per this many seconds.
@@ -92,14 +101,18 @@ def clock_message(seconds_):
 
 # --- /joint_states -------------------------------------------------------------
 
-def joint_state_message(t, joint_name, theta, omega, effort):
-    """Return a JointState: stamp t (s), position rad, velocity rad/s, effort N m."""
+def joint_state_message(t, joint_name, theta, omega, effort=None):
+    """
+    Return a JointState: stamp t (s), position rad, velocity rad/s, effort N m.
+
+    ``effort`` None leaves the effort empty: an encoder cannot know it.
+    """
     message = JointState()
     message.header.stamp = stamp(t)
     message.name = [joint_name]
     message.position = [float(theta)]
     message.velocity = [float(omega)]
-    message.effort = [float(effort)]
+    message.effort = [] if effort is None else [float(effort)]
     return message
 
 
@@ -171,9 +184,9 @@ def parse_theta_d(message):
 
 # --- /diagnostics --------------------------------------------------------------
 
-def diagnostics_message(header_stamp, level, text, values):
-    """Return a DiagnosticArray holding the monitor's one status."""
-    status = DiagnosticStatus(name=STATUS_NAME, hardware_id=HARDWARE_ID, level=bytes([level]),
+def diagnostics_message(header_stamp, level, text, values, name=STATUS_NAME):
+    """Return a DiagnosticArray holding one status (the monitor's unless ``name`` says)."""
+    status = DiagnosticStatus(name=name, hardware_id=HARDWARE_ID, level=bytes([level]),
                               message=text)
     status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
     array = DiagnosticArray()

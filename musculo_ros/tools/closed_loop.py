@@ -33,9 +33,11 @@ def executable_path(name):
     return str(pathlib.Path(get_package_prefix('musculo_ros')) / 'lib' / 'musculo_ros' / name)
 
 
-def ros_arguments(params_file=None, **parameters):
-    """Return ``--ros-args`` for a parameter file and ``name=value`` overrides."""
+def ros_arguments(params_file=None, node_name=None, **parameters):
+    """Return ``--ros-args`` for a parameter file, a node name and ``name=value`` overrides."""
     args = ['--ros-args']
+    if node_name is not None:
+        args += ['-r', f'__node:={node_name}']
     if params_file is not None:
         args += ['--params-file', str(params_file)]
     for name, value in parameters.items():
@@ -191,6 +193,29 @@ class Observer(Node):
                 return True
         return bool(predicate())
 
+    def call(self, service_type, name, request, timeout, attempts=4, interrupted=None):
+        """
+        Call service ``name`` and return its response, or None if none came in ``timeout`` s.
+
+        A request is sent again when its response does not come: Fast DDS
+        drops a response sent before the server has matched the client's
+        response reader ("failed to send response (timeout)"), although
+        the client already sees the service as ready. Only for services
+        where a second call does what the first did.
+        """
+        client = self.create_client(service_type, name)
+        try:
+            if not self.spin_until(client.service_is_ready, timeout, interrupted):
+                return None
+            for _ in range(attempts):
+                future = client.call_async(request)
+                if self.spin_until(future.done, timeout / attempts, interrupted):
+                    return future.result()
+                client.remove_pending_request(future)
+            return None
+        finally:
+            self.destroy_client(client)
+
 
 class Interrupted(Exception):
     """A wait of the observer was cut short by a stop request."""
@@ -249,5 +274,58 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
                   sim_time=observer.clock, exit_codes=exit_codes,
                   joint_states_seen=observer.joint_states,
                   ignored_statuses=observer.ignored_statuses,
+                  logs={p.name: str(p.log_path) for p in processes})
+    return result
+
+
+def run_hardware_path(observer, params_file, can_channel, can_options, timeout=60.0,
+                      log_dir=None, rate=200.0, interrupted=None):
+    """
+    Run one case over the hardware path, CAN included; return what its monitor reported.
+
+    ``sim_rig`` plays the rig's CiA 406 encoder on the CAN bus
+    (``can_channel``, ``can_options``, python-can's ``udp_multicast``
+    interface), holding the link at theta0; ``encoder_driver`` reads it
+    and publishes ``/joint_states`` without effort; the monitor watches
+    and the commander commands, all on wall time as on the real rig.
+    Once the monitor has the command, the link is released through
+    ``/sim_rig/release``, as the experimenter lets go of it; the monitor
+    must time the run from that release.
+    """
+    from std_srvs.srv import Trigger
+    session = new_session(pathlib.Path(params_file).stem + '-can')
+    observer.reset(session)
+    start = time.monotonic()
+    bus = {'can__interface': 'udp_multicast', 'can__channel': can_channel,
+           'can__options': can_options}
+    processes = [
+        NodeProcess('sim_rig', ros_arguments(params_file, encoder_output='can',
+                                             hold_until_release=True, rate=rate, **bus), log_dir),
+        NodeProcess('encoder_driver', ros_arguments(params_file, **bus), log_dir),
+        NodeProcess('stability_monitor', ros_arguments(params_file, session=session), log_dir),
+    ]
+    finished = released = False
+    try:
+        watching = observer.spin_until(lambda: observer.status is not None
+                                       and observer.status['theta'] != 'nan', timeout,
+                                       interrupted)
+        if watching:
+            processes.append(NodeProcess('commander', ros_arguments(params_file), log_dir))
+            commanded = observer.spin_until(lambda: observer.status.get('tensions', 'none')
+                                            != 'none', timeout, interrupted)
+            response = commanded and observer.call(Trigger, '/sim_rig/release',
+                                                   Trigger.Request(), timeout,
+                                                   interrupted=interrupted)
+            released = response is not None
+            finished = released and observer.spin_until(
+                lambda: observer.state() in VERDICTS, timeout, interrupted)
+    finally:
+        exit_codes = [p.stop() for p in processes]
+    result = dict(observer.status or {})
+    result.update(finished=finished, released=released, session=session,
+                  wall_time=time.monotonic() - start, exit_codes=exit_codes,
+                  joint_states_seen=observer.joint_states,
+                  ignored_statuses=observer.ignored_statuses,
+                  efforts=sum(1 for sample in observer.trajectory if sample[3] is not None),
                   logs={p.name: str(p.log_path) for p in processes})
     return result

@@ -1,0 +1,49 @@
+"""
+Launch the real rig: encoder_driver, commander and stability_monitor.
+
+    ros2 launch musculo_ros rig.launch.py [params_file:=<rig file>]
+        [encoder_params:=<encoder file>] [theta_d:=0.2618]
+
+``params_file`` is the rig's geometry and dynamics (default: the
+experiment's stable arrangement); ``encoder_params`` the bus and encoder
+(default: ``config/encoder_cia406.yaml``; ``config/encoder_dbc.yaml`` for
+an encoder behind a microcontroller). The tensions are weights: the
+commander logs and publishes the mass to hang on each line, and the
+monitor times the run from the release of the held link.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def generate_launch_description():
+    config = os.path.join(get_package_share_directory('musculo_ros'), 'config')
+    params_file = LaunchConfiguration('params_file')
+    encoder_params = LaunchConfiguration('encoder_params')
+    theta_d = LaunchConfiguration('theta_d')
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file',
+                              default_value=os.path.join(config, 'paper_rig_stable.yaml'),
+                              description='ROS 2 parameter file of the rig'),
+        DeclareLaunchArgument('encoder_params',
+                              default_value=os.path.join(config, 'encoder_cia406.yaml'),
+                              description='parameter file of the CAN bus and the encoder'),
+        DeclareLaunchArgument('theta_d', default_value='0.2617993877991494',
+                              description='target joint angle theta_d [rad]'),
+        # A managed node: with autostart it configures and activates itself.
+        LifecycleNode(package='musculo_ros', executable='encoder_driver', name='encoder_driver',
+                      namespace='', output='screen',
+                      parameters=[params_file, encoder_params, {
+                          'encoder.dbc_file': os.path.join(config, 'joint_encoder.dbc')}]),
+        Node(package='musculo_ros', executable='commander', name='commander', output='screen',
+             parameters=[params_file, {'control.actuation': 'weights',
+                                       'theta_d': ParameterValue(theta_d, value_type=float)}]),
+        Node(package='musculo_ros', executable='stability_monitor', name='stability_monitor',
+             output='screen', parameters=[params_file]),
+    ])

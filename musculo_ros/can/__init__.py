@@ -1,0 +1,1 @@
+"""CAN: the encoder protocols and their codecs, the bus, a simulated encoder (no ROS)."""

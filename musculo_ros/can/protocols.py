@@ -1,0 +1,290 @@
+"""
+Encoder protocols behind one registry: what the driver asks of a CAN encoder.
+
+A protocol says which CAN ids it needs (the bus's receive filters),
+turns each received frame into an event (:class:`Position`,
+:class:`Rebooted`, or nothing), and runs the encoder's start sequence.
+``encoder.protocol`` picks one from :data:`PROTOCOLS` through
+:func:`make_protocol`, as python-can picks an interface by name:
+
+- ``cia406``: a CANopen encoder. NMT and SDO go through the ``canopen``
+  library (a :class:`canopen.RemoteNode` on a :class:`canopen.Network`
+  over the driver's bus, fed the frames the driver receives); TPDO1 is
+  decoded here, since at thousands of frames a second the position
+  must not go through an object dictionary.
+- ``dbc``: one signal of one message of a DBC file, decoded by
+  ``cantools``: encoders behind a custom microcontroller.
+
+No ROS here: the node (:mod:`musculo_ros.nodes.encoder_driver`) wires it.
+"""
+
+from dataclasses import dataclass
+import struct
+import time
+
+import canopen
+from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+from musculo_ros.can import cia406
+from musculo_ros.can.cia406 import MalformedFrame, NmtCommand, NmtState
+from musculo_ros.core.errors import InvalidParameter
+
+# Longest an SDO transfer waits for the encoder's answer (s).
+SDO_TIMEOUT = 0.5
+# A pre-operational heartbeat within this long of a start sequence is that
+# sequence still taking effect, not a reboot (s).
+_START_GRACE = 1.0
+
+
+@dataclass(frozen=True)
+class Position:
+    """A decoded position frame: the raw counter value."""
+
+    counts: float
+
+
+@dataclass(frozen=True)
+class Rebooted:
+    """The encoder rebooted (a boot-up frame) or fell back to pre-operational."""
+
+    state: NmtState
+
+
+class StartFailed(Exception):
+    """A step of the start sequence failed; the message says which and why."""
+
+
+PROTOCOLS = {}
+
+
+def register(name):
+    """Class decorator: make a protocol available as ``encoder.protocol: <name>``."""
+    def add(cls):
+        cls.name = name
+        PROTOCOLS[name] = cls
+        return cls
+    return add
+
+
+def make_protocol(values):
+    """Build the protocol that ``values['encoder.protocol']`` names, from parameter values."""
+    name = values['encoder.protocol']
+    if name not in PROTOCOLS:
+        raise InvalidParameter('encoder.protocol', f'must be one of {", ".join(PROTOCOLS)}, '
+                                                   f'got {name!r}')
+    return PROTOCOLS[name].from_parameters(values)
+
+
+class EncoderProtocol:
+    """The interface of a protocol; see the module's docstring."""
+
+    name = None
+    # The wrap of the position field itself (counts), 0 for none: the angle is
+    # unwrapped across it when encoder.range_counts gives no other.
+    field_range = 0
+
+    def can_ids(self):
+        """Return the 11-bit CAN ids the driver must receive."""
+        raise NotImplementedError
+
+    def attach(self, bus):
+        """Use ``bus`` (a python-can bus) for what this protocol sends."""
+        self.bus = bus
+
+    def detach(self):
+        self.bus = None
+
+    def handle(self, can_id, data, timestamp):
+        """Return the event of one received frame, or None; raise MalformedFrame."""
+        raise NotImplementedError
+
+    def start(self):
+        """Run the start sequence; return what it did, one line each; raise StartFailed."""
+        return []
+
+    def wants_start(self):
+        """Return whether the encoder needs its start sequence again (it rebooted)."""
+        return False
+
+    def defer_start(self):
+        """Start later, once the encoder is heard."""
+
+    def describe(self):
+        raise NotImplementedError
+
+
+@register('cia406')
+class Cia406Protocol(EncoderProtocol):
+    """A CiA 406 encoder: TPDO1 position, heartbeat, NMT start, SDO cyclic timer."""
+
+    field_range = 2 ** 32  # U32 or I32: a negative position sent as U32 wraps here
+
+    def __init__(self, node_id=1, signed=False, nmt_start=True, cyclic_period_ms=0,
+                 sdo_timeout=SDO_TIMEOUT):
+        if not 1 <= node_id <= 127:
+            raise InvalidParameter('encoder.node_id', f'must lie in [1, 127], got {node_id}')
+        if not 0 <= cyclic_period_ms <= 0xFFFF:
+            raise InvalidParameter('encoder.cyclic_period_ms',
+                                   f'must lie in [0, 65535] ms, got {cyclic_period_ms}')
+        self.node_id = node_id
+        self.signed = signed
+        self.nmt_start = nmt_start
+        self.cyclic_period_ms = cyclic_period_ms
+        self.sdo_timeout = sdo_timeout
+        self.bus = None
+        self.state = None  # NmtState of the last heartbeat
+        self._network = None
+        self._node = None
+        self._restart = False
+        self._started = False  # the start sequence went through since the last boot-up
+        self._started_at = -float('inf')
+        self._tpdo1 = cia406.tpdo1_cob_id(node_id)
+        self._heartbeat = cia406.heartbeat_cob_id(node_id)
+
+    @classmethod
+    def from_parameters(cls, values):
+        return cls(values['encoder.node_id'], values['encoder.signed'],
+                   values['encoder.nmt_start'], values['encoder.cyclic_period_ms'])
+
+    def describe(self):
+        return f'CiA 406 encoder, node {self.node_id}'
+
+    def can_ids(self):
+        return (self._tpdo1, self._heartbeat, cia406.sdo_tx_cob_id(self.node_id),
+                cia406.emcy_cob_id(self.node_id))
+
+    def attach(self, bus):
+        self.bus = bus
+        # canopen's Network over our bus, without its own notifier: the driver
+        # reads the bus and feeds it every frame that is not a position.
+        self._network = canopen.Network(bus)
+        self._node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
+        self._node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+        self._network.add_node(self._node)
+
+    def detach(self):
+        self.bus = self._network = self._node = None
+
+    def handle(self, can_id, data, timestamp):
+        if can_id == self._tpdo1:
+            return Position(cia406.decode_position(data, self.signed))
+        if can_id == self._heartbeat:
+            state = cia406.decode_heartbeat(data)
+            previous, self.state = self.state, state
+            # A boot-up frame, or a fall back from operational or stopped (a
+            # reset the driver did not see the boot-up of), needs a new start.
+            if state is NmtState.BOOT_UP or (
+                    state is NmtState.PRE_OPERATIONAL
+                    and previous in (NmtState.OPERATIONAL, NmtState.STOPPED)
+                    and time.monotonic() - self._started_at > _START_GRACE):
+                self._started = False
+                self._restart = True
+                return Rebooted(state)
+            if not self._started and state is not NmtState.OPERATIONAL:
+                self._restart = True  # heard at last: an encoder that was silent at start-up
+            return None
+        if self._network is not None:
+            self._network.notify(can_id, bytes(data), timestamp)  # SDO answers, EMCY
+        return None
+
+    def wants_start(self):
+        return self._restart
+
+    def defer_start(self):
+        """Start once the encoder is heard (it did not answer at start-up)."""
+        self._started = False
+        self._restart = False
+
+    def check(self):
+        """Read the device type (0x1000); return a line saying what answered."""
+        try:
+            raw = self._node.sdo.upload(*cia406.DEVICE_TYPE)
+        except SdoCommunicationError as error:
+            raise StartFailed(f'no SDO answer from node {self.node_id} reading the device type '
+                              f'0x1000 ({error})') from None
+        except SdoAbortedError as error:
+            # It answered: it is there, whatever its dictionary lacks.
+            return f'node {self.node_id} did not give its device type 0x1000 (abort {error})'
+        device_type = struct.unpack('<I', raw[:4].ljust(4, b'\0'))[0]
+        profile = device_type & 0xFFFF
+        note = '' if profile == cia406.ENCODER_PROFILE else \
+            f' (profile {profile}, not {cia406.ENCODER_PROFILE}: is this the encoder?)'
+        return f'node {self.node_id}: device type 0x{device_type:08X}{note}'
+
+    def start(self):
+        """NMT start and the cyclic timer, as configured; return what was done."""
+        self._restart = False
+        self._started_at = time.monotonic()
+        self._started = True
+        done = []
+        if self.cyclic_period_ms > 0:
+            try:
+                self._node.sdo.download(*cia406.CYCLIC_TIMER,
+                                        struct.pack('<H', self.cyclic_period_ms))
+            except SdoAbortedError as error:
+                raise StartFailed(f'writing the cyclic timer 0x6200 = {self.cyclic_period_ms} ms '
+                                  f'was refused: abort {error}') from None
+            except SdoCommunicationError as error:
+                raise StartFailed(f'writing the cyclic timer 0x6200: no SDO answer from node '
+                                  f'{self.node_id} ({error})') from None
+            done.append(f'cyclic timer 0x6200 = {self.cyclic_period_ms} ms')
+        if self.nmt_start:
+            self._node.nmt.send_command(int(NmtCommand.START))
+            done.append(f'NMT start sent to node {self.node_id}')
+        return done
+
+
+@register('dbc')
+class DbcProtocol(EncoderProtocol):
+    """One signal of one DBC message, decoded by cantools."""
+
+    def __init__(self, path, message, signal):
+        import cantools  # only this protocol needs it
+        if not path:
+            raise InvalidParameter('encoder.dbc_file', 'the dbc protocol needs a DBC file')
+        try:
+            database = cantools.database.load_file(path, database_format='dbc')
+        except OSError as error:
+            raise InvalidParameter('encoder.dbc_file', f'cannot read {path}: '
+                                                       f'{error.strerror}') from None
+        except Exception as error:  # cantools raises its parser's own errors
+            raise InvalidParameter('encoder.dbc_file', f'{path} is no DBC file: '
+                                                       f'{str(error).splitlines()[0]}') from None
+        try:
+            self._message = database.get_message_by_name(message)
+        except KeyError:
+            names = ', '.join(m.name for m in database.messages)
+            raise InvalidParameter('encoder.dbc_message', f'{path} has no message {message!r} '
+                                                          f'(it has {names})') from None
+        if signal not in [s.name for s in self._message.signals]:
+            names = ', '.join(s.name for s in self._message.signals)
+            raise InvalidParameter('encoder.dbc_signal', f'{message} has no signal {signal!r} '
+                                                         f'(it has {names})')
+        if self._message.is_extended_frame:
+            raise InvalidParameter('encoder.dbc_message', f'{message} is an extended frame; '
+                                                          'the driver takes 11-bit ids')
+        self.signal = signal
+        self.bus = None
+
+    @classmethod
+    def from_parameters(cls, values):
+        return cls(values['encoder.dbc_file'], values['encoder.dbc_message'],
+                   values['encoder.dbc_signal'])
+
+    @property
+    def frame_id(self):
+        return self._message.frame_id
+
+    def describe(self):
+        return f'DBC message {self._message.name} (0x{self.frame_id:03X}), signal {self.signal}'
+
+    def can_ids(self):
+        return (self.frame_id,)
+
+    def handle(self, can_id, data, timestamp):
+        if can_id != self.frame_id:
+            return None
+        if len(data) != self._message.length:
+            raise MalformedFrame('dlc', f'{self._message.name} has {self._message.length} bytes, '
+                                        f'got {len(data)}')
+        decoded = self._message.decode(bytes(data), decode_choices=False)
+        return Position(decoded[self.signal])

@@ -1,0 +1,130 @@
+"""
+A CiA 406 encoder in software, for ``sim_rig`` on ``encoder_output:=can``.
+
+It behaves on the bus as the rig's encoder does: a boot-up frame at
+start, then pre-operational with a heartbeat (0x1017); it answers SDO
+reads and writes of its object dictionary (device type 0x1000,
+heartbeat time 0x1017, cyclic timer 0x6200, position 0x6004) and NMT
+commands, through the ``canopen`` library's :class:`canopen.LocalNode`;
+and once operational it sends TPDO1, the angle quantised to counts.
+No ROS here.
+"""
+
+import math
+import threading
+
+import canopen
+from canopen.objectdictionary import datatypes, ODVariable
+from musculo_ros.can import cia406
+from musculo_ros.can.cia406 import NmtCommand, NmtState
+
+# Multi-turn absolute rotary encoder (CiA 406 profile, device type 0x00020196).
+DEVICE_TYPE = 0x00020196
+
+
+def _variable(name, index, data_type, default, writable=True):
+    variable = ODVariable(name, index, 0)
+    variable.data_type = data_type
+    variable.access_type = 'rw' if writable else 'ro'
+    variable.default = default
+    return variable
+
+
+def object_dictionary(heartbeat_ms, cyclic_period_ms):
+    """Return the simulated encoder's object dictionary."""
+    dictionary = canopen.ObjectDictionary()
+    dictionary.add_object(_variable('Device type', cia406.DEVICE_TYPE[0], datatypes.UNSIGNED32,
+                                    DEVICE_TYPE, writable=False))
+    dictionary.add_object(_variable('Producer heartbeat time', cia406.PRODUCER_HEARTBEAT_TIME[0],
+                                    datatypes.UNSIGNED16, heartbeat_ms))
+    dictionary.add_object(_variable('Cyclic timer', cia406.CYCLIC_TIMER[0], datatypes.UNSIGNED16,
+                                    cyclic_period_ms))
+    dictionary.add_object(_variable('Position value', cia406.POSITION_VALUE[0],
+                                    datatypes.UNSIGNED32, 0, writable=False))
+    return dictionary
+
+
+def counts_of(theta, scaling, signed):
+    """
+    Return the counter value an encoder of ``scaling`` shows at ``theta`` (rad).
+
+    The inverse of :meth:`musculo_ros.core.encoder.EncoderScaling.angle`,
+    quantised down to whole counts and wrapped at ``range_counts`` (into
+    the signed range when ``signed``).
+    """
+    counts = math.floor(scaling.direction * (theta - scaling.zero_offset)
+                        * scaling.counts_per_revolution / (2.0 * math.pi))
+    if scaling.range_counts:
+        counts %= scaling.range_counts
+        if signed and counts >= scaling.range_counts // 2:
+            counts -= scaling.range_counts
+    elif not signed:
+        counts %= 2 ** 32
+    return counts
+
+
+class SimulatedEncoder:
+    """
+    The encoder on ``bus``: :meth:`start` boots it, :meth:`publish` sends its angle.
+
+    TPDO1 goes out only while operational, at most once per cyclic timer
+    period (0x6200, in the caller's time: simulated seconds on sim_rig).
+    """
+
+    def __init__(self, bus, node_id, scaling, signed=False, heartbeat_ms=100,
+                 cyclic_period_ms=0):
+        self.node_id = node_id
+        self.scaling = scaling
+        self.signed = signed
+        self.frames_sent = 0
+        self._lock = threading.Lock()
+        self._last_sent = -math.inf
+        self._network = canopen.Network(bus)
+        self._node = canopen.LocalNode(node_id, object_dictionary(heartbeat_ms,
+                                                                  cyclic_period_ms))
+        self._network.add_node(self._node)
+        # After canopen's own NMT handling: a reset command reboots us.
+        self._network.subscribe(cia406.NMT_COB_ID, self._on_nmt)
+        self._tpdo1 = cia406.tpdo1_cob_id(node_id)
+
+    @property
+    def state(self):
+        return NmtState(self._node.nmt._state)
+
+    @property
+    def cyclic_period(self):
+        """Return the cyclic timer (s), 0 when the master set none."""
+        return self._node.sdo[cia406.CYCLIC_TIMER[0]].raw / 1000.0
+
+    def start(self):
+        """Connect to the bus and boot: the boot-up frame, then pre-operational."""
+        self._network.connect()
+        self.reboot()
+
+    def reboot(self):
+        """Boot again (power cycled): boot-up frame, pre-operational, no TPDO until started."""
+        nmt = self._node.nmt
+        nmt.stop_heartbeat()
+        nmt.send_command(int(NmtCommand.RESET_NODE))  # state 0: sends the boot-up frame
+        nmt.send_command(int(NmtCommand.ENTER_PRE_OPERATIONAL))  # and the heartbeat starts
+
+    def _on_nmt(self, can_id, data, timestamp):
+        if len(data) == 2 and data[1] in (0, self.node_id) and data[0] in (
+                NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            self.reboot()
+
+    def publish(self, t, theta):
+        """Send TPDO1 for the angle ``theta`` (rad) at time ``t`` (s), if it is due."""
+        if self.state is not NmtState.OPERATIONAL or t - self._last_sent < self.cyclic_period:
+            return False
+        counts = counts_of(theta, self.scaling, self.signed)
+        self._node.sdo[cia406.POSITION_VALUE[0]].raw = counts % 2 ** 32
+        self._network.send_message(self._tpdo1, cia406.encode_position(counts, self.signed))
+        self._last_sent = t
+        self.frames_sent += 1
+        return True
+
+    def stop(self):
+        """Stop the heartbeat and leave the bus (shutting it down)."""
+        self._node.nmt.stop_heartbeat()
+        self._network.disconnect()
