@@ -39,8 +39,10 @@ def processes(tmp_path):
         started.append(process)
         return process
     yield start
+    # SIGINT, as ros2 launch stops nodes: each leaves the DDS graph at once,
+    # instead of when its peers notice the silence.
     for process in started:
-        process.stop(signal.SIGKILL)
+        process.stop(signal.SIGINT)
 
 
 def spin(observer, predicate, timeout=RUN):

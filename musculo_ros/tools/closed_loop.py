@@ -97,6 +97,11 @@ def _block_stops():
     signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
 
 
+# The topics an Observer listens to.
+_OBSERVED = (topics.DIAGNOSTICS, topics.JOINT_STATES, topics.TENSION_SETPOINTS, topics.THETA_D,
+             topics.CLOCK)
+
+
 class Observer(Node):
     """
     Listens to what the closed loop publishes.
@@ -119,13 +124,31 @@ class Observer(Node):
         topics.subscription(self, topics.THETA_D, self._on_theta_d)
         topics.subscription(self, topics.CLOCK, self._on_clock)
 
-    def destroy_node(self):
-        # Executor first, then its wait-set generator collected, then the node:
-        # a wait set finalised after the entities it watched can crash rclpy.
+    def destroy_node(self, settle=5.0):
+        """
+        Destroy the node once the nodes it watched have left the graph (at most ``settle`` s).
+
+        The observer outlives the processes it watched, and DDS learns of
+        their end some time later, on its own threads. Destroying the node
+        while they still update the graph is a race inside rclpy and Fast
+        DDS (a rare segfault in ``destroy_node``), so this waits, spinning,
+        until no other node publishes on the observed topics. Then the
+        executor, its wait-set generator collected, and only then the
+        node: a wait set finalised after the entities it watched can crash
+        rclpy too.
+        """
+        self.spin_until(lambda: not self.remote_publishers(), settle)
         self._executor.shutdown()
         self._executor = None
         gc.collect()
         return super().destroy_node()
+
+    def remote_publishers(self):
+        """Return the other nodes that publish on the topics observed."""
+        me = self.get_fully_qualified_name()
+        return sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                       for topic in _OBSERVED for i in self.get_publishers_info_by_topic(
+                           f'/{topic}')} - {me})
 
     def reset(self, session=None, joint_name='joint1'):
         """Forget what was seen; from now on take statuses of ``session`` only (None: any)."""
