@@ -25,19 +25,33 @@ interface on loopback (a random IPv4 group 239.74.163.x and port,
   counts of each joint state, and a passive python-can receiver on the
   same group that counts what the transport carried.
 
-The counts identify a frame, so each joint state is matched to the send
-time of its frame: the latency is send to arrival here (and split at the
-joint state's stamp, the kernel's receive time of the frame at the
-driver's socket). Frames lost by the driver are the decodable frames the
-transport carried minus the joint states received, split into those the
-driver's socket dropped (``/proc/net/udp``: the reader did not drain it
-in time), those it read but did not decode (its ``/diagnostics``
-``frames_decoded``), and those decoded but not received here (gaps in
-the publication sequence numbers). The driver's CPU (utime + stime,
-``/proc/<pid>/stat``, and per thread) is taken over the sending, less
-its idle load measured before, per decoded frame; a short in-process
-run of the driver's frame path gives the share of decoding, building
-the JointState and publishing it.
+The driver's reader thread takes all the frames queued on its bus at
+once (up to 256), decodes every one of them in order and publishes a
+JointState for the newest of each batch only: under load, joint states
+are fewer than frames decoded, and that is no loss. So the accounting is:
+
+- frames sent (the sender), frames the transport carried (the passive
+  receiver, its socket's drops included): lost by the transport = sent −
+  transported;
+- frames decoded by the driver (``/diagnostics`` ``frames_decoded``,
+  read at the end, after the sender stopped and the driver drained):
+  lost by the driver = transported − decoded, split into those its
+  socket dropped (``/proc/net/udp``: the reader did not drain it in
+  time) and those it read but did not decode;
+- joint states published (``/diagnostics`` ``joint_states_published``)
+  and received here, and the mean frames per joint state (decoded /
+  published: the mean batch).
+
+The counts identify a frame, so each joint state received is matched to
+the send time of its frame (the newest of its batch): the latency, p50,
+p99 and max over the joint states received, is send to arrival here
+(and split at the joint state's stamp, the kernel's receive time of the
+frame at the driver's socket). The driver's CPU (utime + stime,
+``/proc/<pid>/stat``, and per thread) is taken over the sending, and,
+less its idle load measured before, per decoded frame; a short
+in-process run of the driver's frame path gives the share of receiving
+and decoding a frame, and of building and publishing a joint state,
+with batches of one frame and of 256.
 
 Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and
 ``ROS_DOMAIN_ID`` a random domain in 1..100. The figures are also written,
@@ -61,6 +75,7 @@ import can
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
                      process_cpu_seconds, utc_now)
+from musculo_ros.can.bus import MAX_BATCH
 from musculo_ros.nodes import topics
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
@@ -83,6 +98,7 @@ STEADY_SKIP = 1.0  # s of the sending left out of the steady CPU figure
 PASSIVE_BUFFER = 4 * 1024 * 1024  # bytes asked for the passive receiver's socket
 MICRO_FRAMES = 20000  # frames through the driver's frame path in-process
 RECV_FRAMES = 3000  # frames queued for the timing of the driver bus's recv
+BATCH = MAX_BATCH  # frames per batch of the in-process timing of full batches
 
 
 class Receiver(Node):
@@ -295,10 +311,13 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
     reader thread hands them, p50 of ``repeats`` runs of ``frames``: the
     recv of a queued frame on a udp_multicast bus opened as the driver opens
     it (:func:`recv_path_cost`), python-can's unpacking of the datagram
-    alone, the frame callback inactive (decode, unwrap, scale, velocity,
-    counters), building the JointState, publishing it with no reader and
-    with one reader in another process (this process's CPU, DDS threads
-    included, too), and the whole callback active, with that reader.
+    alone, decoding one frame (``_on_frame``: decode, unwrap, scale,
+    velocity, counters), building the JointState, publishing it with no
+    reader and with one reader in another process (this process's CPU, DDS
+    threads included, too), and the reader thread's whole callback
+    (``_on_frames``), active, with that reader, per frame: for batches of
+    one frame (one joint state each) and of :data:`BATCH` frames (one
+    joint state for them all).
     """
     from musculo_ros.nodes.encoder_driver import EncoderDriver
     domain = (int(os.environ.get('ROS_DOMAIN_ID', '0')) + 50) % 200 + 1
@@ -331,6 +350,17 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
                 runs.append((clock() - start) / frames * 1e6)
             return float(np.median(runs))
 
+        def per_frame_in_batches(size, clock=time.thread_time):
+            batches = [messages[k:k + size] for k in range(0, frames, size)]
+            runs = []
+            for _ in range(repeats):
+                driver._velocity.reset()
+                start = clock()
+                for batch in batches:
+                    driver._on_frames(batch)
+                runs.append((clock() - start) / frames * 1e6)
+            return float(np.median(runs))
+
         def publish(k):
             driver._joint_states.publish(state)
 
@@ -338,7 +368,7 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
                  'udp_multicast_unpack_us': per_frame(
                      lambda k: unpack_message(datagram, replace={'timestamp': 1.0},
                                               check=True))}
-        driver._active = False
+        driver._active = False  # _on_frame publishes nothing either way
         costs['decode_unwrap_velocity_us'] = per_frame(lambda k: driver._on_frame(messages[k]))
         costs['joint_state_build_us'] = per_frame(
             lambda k: topics.joint_state_message(1.0 + k, 'joint1', 0.1, 0.2))
@@ -355,8 +385,8 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
         costs['publish_one_reader_us'] = per_frame(publish)
         costs['publish_one_reader_process_cpu_us'] = per_frame(publish, time.process_time)
         driver._active = True
-        costs['frame_callback_active_one_reader_us'] = per_frame(
-            lambda k: driver._on_frame(messages[k]))
+        costs['frames_callback_batch_1_one_reader_us'] = per_frame_in_batches(1)
+        costs[f'frames_callback_batch_{BATCH}_one_reader_us'] = per_frame_in_batches(BATCH)
     finally:
         if sink is not None:
             sink.terminate()
@@ -433,6 +463,7 @@ def measure(args, channel, port, workdir):
         finished = receiver.spin_until(lambda: sender.poll() is not None,
                                        args.duration + 30.0, alive, sample)
         sample()
+        observed['load_average_end_of_sending'] = load_average()
         window = time.monotonic() - window_start
         cpu_window = cpu_seconds(pid) - cpu_start
         bench_cpu = time.process_time() - bench_start
@@ -445,13 +476,21 @@ def measure(args, channel, port, workdir):
         if sender.returncode != 0:
             raise RuntimeError(f'the sender failed ({sender.returncode}):\n{err}')
         observed['sender'] = json.loads(out.strip().splitlines()[-1])
-        # Drain: the last joint states, then a status written after all of them.
-        count = -1
-        while count != len(receiver.arrivals):
-            count = len(receiver.arrivals)
+        # Drain: the last joint states and the passive receiver's backlog, then statuses
+        # written after all of them, until frames_decoded stands still between two.
+        counts = None
+        while counts != (len(receiver.arrivals), passive.frames):
+            counts = (len(receiver.arrivals), passive.frames)
             receiver.spin_for(args.drain, alive)
         drained = time.monotonic()
         receiver.spin_until(lambda: receiver.status_arrival > drained + 0.1, 5.0, alive)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            decoded, seen = receiver.status.get('frames_decoded'), receiver.statuses
+            receiver.spin_until(lambda: receiver.statuses > seen, 5.0, alive)
+            if receiver.status.get('frames_decoded') == decoded:
+                break
+        observed['drain_s'] = time.monotonic() - drained
         drops_after = udp_socket_drops(sockets)
         observed.update({
             'send_times': np.load(times_path),
@@ -508,11 +547,13 @@ def figures_of(observed):
     order = np.diff(matched)
     before, after = observed['status_before'], observed['status_after']
     decoded = int(after['frames_decoded']) - int(before['frames_decoded'])
+    published = (int(after['joint_states_published'])
+                 - int(before['joint_states_published']))
     unexpected = int(after['unexpected_frames']) - int(before['unexpected_frames'])
     malformed = int(after['malformed_frames']) - int(before['malformed_frames'])
     drops_driver, drops_passive = observed['driver_socket_drops'], observed['passive_socket_drops']
     transported = observed['passive_decodable'] + drops_passive
-    received = int(known.sum())
+    received, matched_count = len(observed['arrivals']), int(known.sum())
     published_span = int(sequences.max() - sequences.min() + 1) if len(sequences) else 0
     # Steady CPU: the samples inside the sending, less its first second.
     first_send, last_send = float(send_times[0]), float(send_times[-1])
@@ -540,16 +581,19 @@ def figures_of(observed):
         'frames_decoded_per_s': decoded / sender['span_s'],
         'driver_unexpected_frames': unexpected,
         'driver_malformed_frames': malformed,
-        'joint_states_received': received,
-        'joint_states_distinct_frames': distinct,
-        'joint_states_out_of_order': int(np.sum(order <= 0)),
-        'joint_states_unmatched': int((~known).sum()),
-        'frames_lost_by_driver': transported - received,
+        'frames_lost_by_driver': transported - decoded,
         'lost_by_driver_split': {
             'driver_socket_drops': drops_driver,
             'read_not_decoded': transported - drops_driver - decoded,
-            'decoded_not_received': decoded - received,
         },
+        'joint_states_published': published,
+        'joint_states_received': received,
+        'joint_states_lost_in_dds': published - received,
+        'frames_per_joint_state': decoded / published if published else math.nan,
+        'joint_states_matched': matched_count,
+        'joint_states_distinct_frames': distinct,
+        'joint_states_out_of_order': int(np.sum(order <= 0)),
+        'joint_states_unmatched': int((~known).sum()),
         'publication_sequence_span': published_span,
         'lost_in_dds_by_sequence': published_span - len(sequences),
         'latency_send_to_joint_state_ms': spread(latency),
@@ -569,6 +613,8 @@ def figures_of(observed):
         'cpu_bench_percent_of_core': observed['bench_cpu_percent_of_core'],
         'cpu_others_percent_of_core': observed['others_cpu_percent_of_core'],
         'window_s': window,
+        'drain_s': observed['drain_s'],
+        'load_average_end_of_sending': observed['load_average_end_of_sending'],
         'driver_ready_after_start_s': observed['driver_ready_after_start_s'],
         'driver_device_type_warning': observed['device_type_warning'],
         'driver_exit_status': observed['driver_exit_status'],
@@ -581,23 +627,37 @@ def limit_of(figures, costs):
     per_frame = figures['cpu_driver_per_decoded_frame_us']
     ceiling = 1e6 / per_frame if per_frame and math.isfinite(per_frame) else math.nan
     split = figures['lost_by_driver_split']
-    callback = costs.get('frame_callback_active_one_reader_us', math.nan)
+    batch = figures['frames_per_joint_state']
     receive = costs.get('bus_recv_queued_frame_us', math.nan)
-    rest = per_frame - callback - receive
-    decoded_rate = figures['frames_decoded_per_s']
-    words = (f"the driver's per-frame Python cost: "
-             f'{per_frame:.0f} us of CPU per frame (net of '
-             f'idle), one frame at a time on the reader thread under the GIL = python-can recv '
-             f'{receive:.0f} us (select, recvmsg, msgpack unpack, filters) + frame callback '
-             f'{callback:.0f} us in-process (decode+unwrap+velocity '
-             f'{costs.get("decode_unwrap_velocity_us", math.nan):.0f}, JointState build '
-             f'{costs.get("joint_state_build_us", math.nan):.0f}, publish to one reader '
-             f'{costs.get("publish_one_reader_us", math.nan):.0f}) + {rest:.0f} us more in the '
-             f'run (waking per frame, DDS threads, thread switches on a busy machine); one '
-             f'whole core would carry at most {ceiling:,.0f} frames/s')
-    if split['driver_socket_drops']:
-        words += (f'; it decoded {decoded_rate:,.0f} frames/s here and its socket buffer '
-                  f'overflowed ({split["driver_socket_drops"]} frames dropped)')
+    decode = costs.get('decode_unwrap_velocity_us', math.nan)
+    build = costs.get('joint_state_build_us', math.nan)
+    publish = costs.get('publish_one_reader_us', math.nan)
+    full = costs.get(f'frames_callback_batch_{BATCH}_one_reader_us', math.nan)
+    per_state = build + publish
+    modelled = receive + decode + (per_state / batch if batch else math.nan)
+    full_ceiling = 1e6 / (receive + full) if receive + full > 0 else math.nan
+    lost = figures['frames_lost_by_driver']
+    if lost > 0:
+        words = (f'the driver lost {lost} frames ({split["driver_socket_drops"]} dropped by '
+                 f'its socket, {split["read_not_decoded"]} read but not decoded): it decoded '
+                 f'{figures["frames_decoded_per_s"]:,.0f} frames/s; ')
+    else:
+        words = (f'the driver kept up: it decoded every frame the transport carried '
+                 f'({figures["frames_decoded_per_s"]:,.0f} frames/s), none lost; ')
+    words += (f'its CPU is {per_frame:.1f} us per decoded frame (net of idle) at '
+              f'{batch:.1f} frames per joint state, where in-process the reader thread spends '
+              f'per frame python-can recv {receive:.1f} us (select, recvmsg, msgpack unpack, '
+              f'filters) + decode {decode:.1f} us (decode, unwrap, velocity), and per joint '
+              f'state build {build:.1f} + publish to one reader {publish:.1f} us shared by the '
+              f'batch ({modelled:.1f} us per frame modelled; the rest is waking per batch, DDS '
+              f'and executor threads, the GIL); one whole core would carry about '
+              f'{ceiling:,.0f} frames/s at this batching, and about {full_ceiling:,.0f} '
+              f'frames/s with full batches of {BATCH} (recv + {full:.1f} us callback per '
+              'frame): the per-frame Python cost of recv and decode, no longer the '
+              'publishing, is what bounds it')
+    if lost == 0:
+        words += (f'; at {figures["send_rate_hz"]:,.0f} frames/s offered, this run is '
+                  'bounded by what it offers (a saturated bus), not by the driver')
     return words, ceiling
 
 
@@ -610,17 +670,18 @@ def print_summary(figures, costs, settings, limit):
           f'for {settings["duration_s"]:g} s over udp_multicast {settings["channel"]}:'
           f'{settings["port"]} (loopback); driver ready {f["driver_ready_after_start_s"]:.1f} s '
           'after start')
-    print(f'  sent {f["frames_sent"]} ({f["send_rate_hz"]:.1f} /s; lateness p50 '
-          f'{f["send_lateness_us"]["p50"]:.0f} us, p99 {f["send_lateness_us"]["p99"]:.0f} us)'
-          f'  transported {f["frames_transported"]}  lost by transport '
-          f'{f["frames_lost_by_transport"]}')
-    print(f'  decoded by driver {f["frames_decoded_by_driver"]}  joint states received '
-          f'{f["joint_states_received"]} ({f["joint_states_distinct_frames"]} distinct, '
-          f'{f["joint_states_out_of_order"]} out of order)')
-    print(f'  lost by driver {f["frames_lost_by_driver"]}: socket drops '
-          f'{split["driver_socket_drops"]}, read not decoded {split["read_not_decoded"]}, '
-          f'decoded not received {split["decoded_not_received"]} (DDS sequence gaps '
-          f'{f["lost_in_dds_by_sequence"]})')
+    print(f'  frames: sent {f["frames_sent"]} ({f["send_rate_hz"]:.1f} /s; lateness p50 '
+          f'{f["send_lateness_us"]["p50"]:.0f} us, p99 {f["send_lateness_us"]["p99"]:.0f} us), '
+          f'transported {f["frames_transported"]}, decoded by the driver '
+          f'{f["frames_decoded_by_driver"]} ({f["frames_decoded_per_s"]:.0f} /s)')
+    print(f'  lost by the driver {f["frames_lost_by_driver"]} (socket drops '
+          f'{split["driver_socket_drops"]}, read not decoded {split["read_not_decoded"]}); '
+          f'lost by the transport {f["frames_lost_by_transport"]}')
+    print(f'  joint states: published {f["joint_states_published"]}, received here '
+          f'{f["joint_states_received"]} ({f["joint_states_matched"]} matched to a frame, '
+          f'{f["joint_states_out_of_order"]} out of order; DDS sequence gaps '
+          f'{f["lost_in_dds_by_sequence"]}); {f["frames_per_joint_state"]:.2f} frames per '
+          'joint state')
     print(f'  {"latency (ms)":<36}{"p50":>8}{"p99":>8}{"max":>9}')
     for title, key in (('send -> joint state here', 'latency_send_to_joint_state_ms'),
                        ('send -> driver socket (stamp)', 'latency_send_to_driver_socket_ms'),
@@ -639,6 +700,8 @@ def print_summary(figures, costs, settings, limit):
     print(f'  driver CPU per decoded frame {f["cpu_driver_per_decoded_frame_us"]:.1f} us; '
           'in-process frame path (us/frame): '
           + ', '.join(f'{k[:-3]} {v:.1f}' for k, v in costs.items()))
+    print(f'  load average (1, 5, 15 min) at the end of the sending: '
+          f'{", ".join(f"{v:.2f}" for v in f["load_average_end_of_sending"])}')
     print(f'  limit: {limit}')
     print(f'  driver stopped with SIGINT, exit status {f["driver_exit_status"]}'
           + (' (hung)' if f['driver_hung'] else ''))

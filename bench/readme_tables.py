@@ -193,45 +193,47 @@ def load_table(section):
 
 def encoder_table(section):
     """Return the lines of the encoder driver table."""
-    settings = section['settings']
-    sent, received = section['frames_sent'], section['joint_states_received']
+    settings, split = section['settings'], section['lost_by_driver_split']
+    transported, decoded = section['frames_transported'], section['frames_decoded_by_driver']
     lost = section['frames_lost_by_driver']
-    split = section['lost_by_driver_split']
-    share = 100.0 * lost / section['frames_transported'] if section['frames_transported'] else 0
+    share = f' ({100.0 * lost / transported:.1f} %)' if transported and lost else ''
+    latency = section['latency_send_to_joint_state_ms']
     path = section['frame_path_in_process_us']
-
-    def ms(key):
-        figures = section[key]
-        return ', '.join(f'{name} {number(figures[name], 2)} ms' for name in ('p50', 'p99', 'max'))
-
-    callback = path.get('frame_callback_active_one_reader_us')
     # A 1 Mbit/s classical CAN bus carries about 7,400 to 9,000 eight-byte frames a second.
     saturated = ', a saturated 1 Mbit/s bus,' if settings['rate_hz'] >= 7400 else ''
     return [
         f'`bench/bench_encoder_driver.py` (`encoder_driver` offered {settings["rate_hz"]:g} '
-        f'CiA 406 TPDO1 frames/s{saturated} for {settings["duration_s"]:g} s '
-        f'over python-can `udp_multicast` on loopback; sender and `/joint_states` receiver in '
-        f'other processes) on {machine_line(section)}:',
+        f'CiA 406 TPDO1 frames/s{saturated} for {settings["duration_s"]:g} s over python-can '
+        f'`udp_multicast` on loopback, sender and `/joint_states` receiver in other processes; '
+        'the driver decodes every frame and publishes a joint state only for the newest of '
+        'each batch it reads at once. Columns: frames sent; frames the transport delivered '
+        '(counted by a passive receiver); frames the driver decoded (its `/diagnostics`, '
+        'after it drained); frames lost by the driver, delivered but not decoded (dropped by '
+        'its socket because it read too slowly / read but not decoded); frames lost by the '
+        'transport, sent but not delivered; joint states the driver published / this bench '
+        "received; frames decoded per joint state published; time from a frame's send to the "
+        "arrival of its joint state; the driver's CPU in % of one core, and in µs per frame "
+        'decoded less its idle load) '
+        f'on {machine_line(section)}:',
         '',
-        '| what | figure |',
-        '|---|---|',
-        f'| frames | {sent} sent, {section["frames_transported"]} carried by the transport '
-        f'({section["frames_lost_by_transport"]} lost), '
-        f'{section["frames_decoded_by_driver"]} decoded by the driver '
-        f'({section["frames_decoded_per_s"]:.0f}/s), {received} joint states received |',
-        f'| lost by the driver | {lost} ({share:.1f} %): {split["driver_socket_drops"]} dropped '
-        f'by its socket (the reader fell behind), {split["read_not_decoded"]} read but not '
-        f'decoded, {split["decoded_not_received"]} decoded but not received |',
-        f'| latency, frame sent → joint state received | {ms("latency_send_to_joint_state_ms")} '
-        f'(frame sent → driver socket: {ms("latency_send_to_driver_socket_ms")}) |',
-        f'| driver CPU | {section["cpu_driver_percent_of_core"]:.0f} % of one core (idle '
-        f'{section["cpu_driver_idle_percent_of_core"]:.0f} %), '
-        f'{number(section["cpu_driver_per_decoded_frame_us"])} µs per frame: one core carries '
-        f'at most {number(section["frames_per_s_one_core"])} frames/s |',
-        f'| frame path in-process (CPU µs) | recv {number(path["bus_recv_queued_frame_us"])}, '
-        f'callback {number(callback)} (decode {number(path["decode_unwrap_velocity_us"])}, '
-        f'JointState {number(path["joint_state_build_us"])}, publish to one reader '
-        f'{number(path.get("publish_one_reader_us"))}) |',
+        '| sent | delivered | decoded | lost by the driver (socket / not decoded) | '
+        'lost by the transport | joint states published / received | frames per joint state | '
+        'frame sent → joint state received | driver CPU |',
+        '|---|---|---|---|---|---|---|---|---|',
+        f'| {section["frames_sent"]} | {transported} | {decoded} | {lost}{share} '
+        f'({split["driver_socket_drops"]} / {split["read_not_decoded"]}) | '
+        f'{section["frames_lost_by_transport"]} | {section["joint_states_published"]} / '
+        f'{section["joint_states_received"]} | {number(section["frames_per_joint_state"])} | '
+        + ', '.join(f'{name} {number(latency[name], 2)} ms' for name in ('p50', 'p99', 'max'))
+        + f' | {section["cpu_driver_percent_of_core"]:.0f} % of one core, '
+        f'{number(section["cpu_driver_per_decoded_frame_us"])} µs per frame |',
+        '',
+        f'In the driver, timed in-process (CPU µs): receiving a frame '
+        f'{number(path["bus_recv_queued_frame_us"])} and decoding it '
+        f'{number(path["decode_unwrap_velocity_us"])}; building a joint state '
+        f'{number(path["joint_state_build_us"])} and publishing it to one reader '
+        f'{number(path.get("publish_one_reader_us"))}. One core would carry about '
+        f'{number(section["frames_per_s_one_core"])} frames/s at the batching above.',
     ]
 
 

@@ -2,7 +2,7 @@
 The results file the benchmarks write: ``bench/results.json``.
 
 One top-level section per benchmark (``model``, ``sim_rig``,
-``closed_loop_load``), each replaced whole by the benchmark that owns it
+``closed_loop_load``, ``encoder_driver``), each replaced whole by the benchmark that owns it
 and the others kept as they were. Every section holds ``machine`` (see
 :func:`machine.machine_info`), ``date`` (ISO 8601, UTC: when the
 measurement started), ``settings`` (what the run was asked to do) and the

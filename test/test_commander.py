@@ -81,3 +81,28 @@ def test_ramp_time_set_live_blends_to_the_next_target(in_process, commander, pap
 def test_read_only_parameters_refuse_a_live_change(commander):
     result = commander.set_parameters([Parameter('geometry.d1', value=0.2)])[0]
     assert not result.successful and 'read-only' in result.reason
+
+
+def test_the_weights_to_hang_are_logged_and_on_diagnostics(in_process, paper_config, capfd):
+    node = in_process.node(Commander, publish_rate=100.0)
+    statuses = []
+    topics.subscription(in_process.probe(), topics.DIAGNOSTICS, lambda m: statuses.extend(
+        topics.parse_statuses(m, name=topics.COMMANDER_STATUS_NAME)))
+    assert in_process.spin_until(lambda: statuses)
+    config = paper_config('paper_rig_stable')
+    grams = 1e3 * internal_force(config.geometry, config.theta_d, 7.84) / 9.80665
+    level, message, values = statuses[-1]
+    assert values['actuation'] == 'weights'
+    assert float(values['muscle1_mass_g']) == pytest.approx(grams[0], abs=0.05)
+    assert float(values['muscle2_mass_g']) == pytest.approx(grams[1], abs=0.05)
+    assert f'hang {grams[0]:.1f} g on line 1 and {grams[1]:.1f} g on line 2' in \
+        capfd.readouterr().err
+    node.set_parameters([Parameter('theta_d', value=0.3)])
+    assert in_process.spin_until(lambda: float(statuses[-1][2]['theta_d']) == 0.3)
+    moved = 1e3 * internal_force(config.geometry, 0.3, 7.84) / 9.80665
+    assert float(statuses[-1][2]['muscle2_mass_g']) == pytest.approx(moved[1], abs=0.05)
+
+
+def test_with_actuators_no_weights_are_asked_for(in_process, capfd):
+    in_process.node(Commander, control__actuation='actuators')
+    assert 'hang' not in capfd.readouterr().err

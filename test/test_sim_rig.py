@@ -153,3 +153,60 @@ def test_several_setpoints_between_two_samples_apply_in_order(in_process, paper_
     last = _joint(states.last)
     assert last.effort == pytest.approx(float(joint_torque(config.geometry, last.theta, full)),
                                         abs=1e-12)
+
+
+# --- hold and release, and sim_rig as a CAN encoder ---------------------------------
+
+def _release(in_process, probe):
+    from std_srvs.srv import Trigger
+    client = probe.create_client(Trigger, '/sim_rig/release')
+    assert in_process.spin_until(client.service_is_ready)
+    future = client.call_async(Trigger.Request())
+    assert in_process.spin_until(future.done)
+    return future.result()
+
+
+def test_a_held_link_stays_put_under_load_until_released(in_process, paper_config):
+    config = paper_config('paper_sim_stable')
+    sim, states, setpoints = _sim(in_process, hold_until_release=True, rate=200.0,
+                                  theta0=config.theta0)
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    setpoints.publish(topics.setpoint_message(forces))
+    # Loaded (the weights hang), but held: the angle does not move.
+    assert in_process.spin_until(lambda: _joint(states.last).effort != 0.0)
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 40)
+    assert {_joint(m).theta for m in states.messages} == {config.theta0}
+    answer = _release(in_process, in_process.nodes[-1])
+    assert answer.success, answer.message
+    assert in_process.spin_until(lambda: abs(_joint(states.last).theta - config.theta0) > 0.01)
+    again = _release(in_process, in_process.nodes[-1])
+    assert not again.success and 'not held' in again.message
+
+
+def test_as_a_can_encoder_it_publishes_no_joint_states_and_sends_tpdo1(in_process):
+    import uuid
+    import can
+    from musculo_ros.can import cia406
+    channel = f'sim-{uuid.uuid4().hex[:8]}'
+    master = can.Bus(interface='virtual', channel=channel)
+    try:
+        in_process.node(SimRig, encoder_output='can', can__interface='virtual',
+                        can__channel=channel, encoder__counts_per_revolution=4096,
+                        theta0=math.pi / 4, rate=200.0)
+        probe = in_process.probe()
+        states = Inbox(probe, topics.JOINT_STATES)
+        master.send(can.Message(arbitration_id=0, is_extended_id=False,
+                                data=bytes([cia406.NmtCommand.START, 1])))
+        received = []
+
+        def tpdo_arrives():
+            message = master.recv(0.0)
+            if message is not None and message.arbitration_id == cia406.tpdo1_cob_id(1):
+                received.append(cia406.decode_position(message.data, False))
+            return len(received) >= 5
+        assert in_process.spin_until(tpdo_arrives)
+        assert set(received) == {512}  # pi/4 of 4096 counts, at rest
+        assert len(states) == 0
+    finally:
+        master.shutdown()
