@@ -24,6 +24,11 @@ def _run_tool(module):
     return shutdown.settled(importlib.import_module(module).main())
 
 
+def basin_map():
+    """``ros2 run musculo_ros basin_map``."""
+    return _run_tool('musculo_ros.tools.basin_map')
+
+
 def closed_loop_demo():
     """``ros2 run musculo_ros closed_loop_demo``."""
     return _run_tool('musculo_ros.tools.closed_loop_demo')

@@ -1,0 +1,151 @@
+"""
+``basin_map``: the starting angles and velocities from which the rig reaches theta_d.
+
+    ros2 run musculo_ros basin_map --params-file FILE [--theta-d RAD] [--grid N M]
+        [--omega-max RAD_S] [--t-end S] [--out FILE.png] [--json]
+
+Simulates the penalised equation eq:peq from an N x M grid of initial
+states (theta over the joint range, omega in [-omega_max, omega_max])
+under the tensions the commander would apply, and classifies where each
+trajectory ends (:mod:`musculo_ros.core.basin`). The figure shows the
+classes in the phase plane, with the monitor's energy estimate of the
+basin drawn over them and theta_d and the equilibria marked; ``--json``
+prints the count of each class and ``fraction``, the share of the grid
+that reaches theta_d. Exit status 0, or 2 with one line on bad input.
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from musculo_ros.core.basin import basin_grid, EndClass, energy_estimate
+from musculo_ros.core.config import config_from_file
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.stability import analyse
+import numpy as np
+
+_COLOURS = {EndClass.THETA_D: '#4c9f70', EndClass.OTHER_EQUILIBRIUM: '#e0a458',
+            EndClass.JOINT_LIMIT: '#c8553d', EndClass.NOT_SETTLED: '#bdbdbd'}
+_LABELS = {EndClass.THETA_D: r'reaches $\theta_d$', EndClass.OTHER_EQUILIBRIUM:
+           'another equilibrium', EndClass.JOINT_LIMIT: 'a joint limit',
+           EndClass.NOT_SETTLED: 'not settled'}
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog='basin_map', description='Simulated basin of theta_d in the phase plane.')
+    parser.add_argument('--params-file', required=True, help='ROS 2 parameter file of the case')
+    parser.add_argument('--theta-d', type=float, default=None, metavar='RAD',
+                        help='target angle in rad (default: theta_d of the file)')
+    parser.add_argument('--grid', type=int, nargs=2, default=(200, 200), metavar=('N', 'M'),
+                        help='N angles by M velocities (default 200 200)')
+    parser.add_argument('--omega-max', type=float, default=5.0, metavar='RAD_S',
+                        help='velocities span [-omega_max, omega_max] rad/s (default 5)')
+    parser.add_argument('--t-end', type=float, default=10.0, metavar='S',
+                        help='simulated seconds per trajectory (default 10)')
+    parser.add_argument('--out', default=None, metavar='FILE.png', help='write the figure')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    return parser
+
+
+def _check(args):
+    if args.theta_d is not None and not math.isfinite(args.theta_d):
+        raise InvalidParameter('--theta-d', f'must be finite, got {args.theta_d}')
+    if min(args.grid) < 2 or max(args.grid) > 4000:
+        raise InvalidParameter('--grid', f'N and M must lie in [2, 4000], got {args.grid}')
+    if not (math.isfinite(args.omega_max) and args.omega_max > 0.0):
+        raise InvalidParameter('--omega-max', f'must be positive, got {args.omega_max}')
+    if not (math.isfinite(args.t_end) and 0.0 < args.t_end <= 1000.0):
+        raise InvalidParameter('--t-end', f'must lie in (0, 1000] s, got {args.t_end}')
+    if args.out is not None and not args.out.endswith('.png'):
+        raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        _check(args)
+        config = config_from_file(args.params_file, theta_d=args.theta_d)
+        tensions = commanded_tensions(config.geometry, config.theta_d,
+                                      config.control.muscle1_tension, config.control.max_tension)
+        analysis = analyse(config, tensions=tensions, with_stable_set=False)
+    except InvalidParameter as error:
+        print(f'basin_map: error: {error}', file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    result = basin_grid(config, analysis, tuple(args.grid), args.omega_max, args.t_end)
+    elapsed = time.perf_counter() - start
+    if args.out is not None:
+        try:
+            draw(config, analysis, result, args.out)
+        except OSError as error:
+            print(f'basin_map: error: --out: cannot write {args.out}: {error.strerror}',
+                  file=sys.stderr)
+            return 2
+    document = {
+        'params_file': args.params_file, 'theta_d': analysis.theta_d,
+        'tensions': list(analysis.tensions), 'grid': list(args.grid),
+        'omega_max': args.omega_max, 't_end': args.t_end, 'counts': result.counts(),
+        'fraction': result.fraction, 'figure': args.out, 'seconds': elapsed,
+        'evaluations_median': float(np.median(result.evaluations)),
+    }
+    if args.json:
+        print(json.dumps(document))
+    else:
+        counts = ', '.join(f'{name} {count}' for name, count in result.counts().items())
+        print(f'basin_map: theta_d = {analysis.theta_d:.6f} rad, {args.grid[0]} x '
+              f'{args.grid[1]} states over {args.t_end:g} s: {counts}; fraction reaching '
+              f'theta_d {result.fraction:.4f} ({elapsed:.1f} s)'
+              + (f'; figure {args.out}' if args.out else ''))
+    return 0
+
+
+def draw(config, analysis, result, path):
+    """Write the phase-plane figure of ``result`` to ``path`` (PNG)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+    import matplotlib.pyplot as plt
+
+    order = list(EndClass)
+    colours = ListedColormap([_COLOURS[c] for c in order])
+    norm = BoundaryNorm(np.arange(len(order) + 1) - 0.5, len(order))
+    figure, axes = plt.subplots(figsize=(6.4, 4.4), dpi=150, layout='constrained')
+    axes.pcolormesh(result.theta, result.omega, result.classes, cmap=colours, norm=norm,
+                    shading='nearest', rasterized=True)
+    theta_grid, omega_grid = np.meshgrid(np.linspace(result.theta[0], result.theta[-1], 400),
+                                         np.linspace(result.omega[0], result.omega[-1], 400))
+    estimate = energy_estimate(analysis, config.geometry, config.dynamics, theta_grid,
+                               omega_grid)
+    handles = [Patch(color=_COLOURS[c], label=_LABELS[c]) for c in order]
+    if estimate.all():
+        handles.append(plt.Line2D([], [], color='none', label='energy estimate: all of it'))
+    elif estimate.any():
+        axes.contour(theta_grid, omega_grid, estimate.astype(float), levels=[0.5],
+                     colors='black', linewidths=1.2)
+        handles.append(plt.Line2D([], [], color='black', label='energy estimate'))
+    for equilibrium in analysis.equilibria:
+        is_target = abs(equilibrium.theta - analysis.theta_d) < 1e-9
+        axes.plot(equilibrium.theta, 0.0, marker='*' if is_target else 'o',
+                  markersize=11 if is_target else 6, color='black' if is_target else 'white',
+                  markeredgecolor='black', linestyle='none')
+    handles.append(plt.Line2D([], [], marker='*', color='black', linestyle='none',
+                              markersize=10, label=r'$\theta_d$'))
+    handles.append(plt.Line2D([], [], marker='o', color='white', markeredgecolor='black',
+                              linestyle='none', label='other equilibria'))
+    axes.set_xlabel(r'initial angle $\theta(0)$ [rad]')
+    axes.set_ylabel(r'initial velocity $\dot\theta(0)$ [rad/s]')
+    axes.set_title(rf'Basin of $\theta_d$ = {analysis.theta_d:.4f} rad after '
+                   f'{result.t_end:g} s: {100 * result.fraction:.1f} % of the grid',
+                   fontsize=10)
+    axes.legend(handles=handles, fontsize=7, loc='upper right', framealpha=0.9)
+    figure.savefig(path)
+    plt.close(figure)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
