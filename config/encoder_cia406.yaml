@@ -17,7 +17,7 @@
       nmt_start: true          # NMT "start remote node" at start-up and after a reboot
       cyclic_period_ms: 2      # TPDO1 every 2 ms (object 0x6200): 500 Hz
       signed: false            # U32 position; true for vendors that send I32
-      heartbeat_ms: 100        # the encoder's heartbeat, for its simulation in sim_rig
+      heartbeat_ms: 100        # written to 0x1017: reboots show in the heartbeat
       counts_per_revolution: 16384   # a 14-bit single-turn resolution
       direction: 1             # -1 if the angle grows the wrong way
       zero_offset: 0.0         # rad; the zero service writes it

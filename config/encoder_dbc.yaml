@@ -1,8 +1,8 @@
 # encoder_driver for an encoder behind a custom microcontroller that sends
 # the frame described by a DBC file (the sample config/joint_encoder.dbc:
 # message JointEncoder, 0x190, signal position_counts, signed 32 bit).
-# encoder.dbc_file is resolved by the launch file to the installed sample;
-# with ros2 run give an absolute path: -p encoder.dbc_file:=/path/to/file.dbc
+# rig.launch.py gives encoder.dbc_file (its dbc_file argument, the installed
+# sample by default); with ros2 run: -p encoder.dbc_file:=/path/to/file.dbc
 /**:
   ros__parameters:
     can:
@@ -12,7 +12,7 @@
       options: ''
     encoder:
       protocol: dbc
-      dbc_file: ''             # the launch file fills in the installed sample
+      dbc_file: ''             # rig.launch.py dbc_file:=... (default: the sample)
       dbc_message: JointEncoder
       dbc_signal: position_counts
       counts_per_revolution: 4000    # a 1000-line quadrature encoder, 4 counts a line

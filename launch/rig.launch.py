@@ -27,6 +27,7 @@ def generate_launch_description():
     params_file = LaunchConfiguration('params_file')
     encoder_params = LaunchConfiguration('encoder_params')
     theta_d = LaunchConfiguration('theta_d')
+    dbc_file = LaunchConfiguration('dbc_file')
     return LaunchDescription([
         DeclareLaunchArgument('params_file',
                               default_value=os.path.join(config, 'paper_rig_stable.yaml'),
@@ -36,11 +37,13 @@ def generate_launch_description():
                               description='parameter file of the CAN bus and the encoder'),
         DeclareLaunchArgument('theta_d', default_value='0.2617993877991494',
                               description='target joint angle theta_d [rad]'),
+        DeclareLaunchArgument('dbc_file',
+                              default_value=os.path.join(config, 'joint_encoder.dbc'),
+                              description='DBC file of the dbc protocol'),
         # A managed node: with autostart it configures and activates itself.
         LifecycleNode(package='musculo_ros', executable='encoder_driver', name='encoder_driver',
                       namespace='', output='screen',
-                      parameters=[params_file, encoder_params, {
-                          'encoder.dbc_file': os.path.join(config, 'joint_encoder.dbc')}]),
+                      parameters=[params_file, encoder_params, {'encoder.dbc_file': dbc_file}]),
         Node(package='musculo_ros', executable='commander', name='commander', output='screen',
              parameters=[params_file, {'control.actuation': 'weights',
                                        'theta_d': ParameterValue(theta_d, value_type=float)}]),

@@ -4,7 +4,7 @@ import threading
 
 import can
 from conftest import wait_until
-from musculo_ros.can.bus import bus_options, BusReader, MAX_BATCH, open_bus
+from musculo_ros.can.bus import bus_options, BusReader, MAX_BATCH, open_bus, receive_filters
 from musculo_ros.core.errors import InvalidParameter
 import pytest
 
@@ -18,14 +18,23 @@ def test_options_are_parsed_and_typed():
         assert error.value.parameter == 'can.options'
 
 
-def test_open_bus_filters_to_the_ids_asked_for():
-    sender = can.Bus(interface='virtual', channel='filters')
-    bus = open_bus('virtual', 'filters', 0, {}, (0x181,))
+def test_only_socketcan_gets_receive_filters():
+    # The kernel filters for SocketCAN; python-can's own filters would drop error frames.
+    assert receive_filters('socketcan', (0x181, 0x701)) == [
+        {'can_id': 0x181, 'can_mask': 0x7FF, 'extended': False},
+        {'can_id': 0x701, 'can_mask': 0x7FF, 'extended': False}]
+    for interface in ('virtual', 'udp_multicast', 'pcan', 'slcan'):
+        assert receive_filters(interface, (0x181,)) is None
+
+
+def test_open_bus_passes_errors_and_every_id_on_the_virtual_bus():
+    sender = can.Bus(interface='virtual', channel='unfiltered')
+    bus = open_bus('virtual', 'unfiltered', 0, {}, (0x181,))
     try:
-        for can_id in (0x100, 0x181, 0x281):
-            sender.send(can.Message(arbitration_id=can_id, is_extended_id=False, data=b'\1'))
-        assert bus.recv(1.0).arbitration_id == 0x181
-        assert bus.recv(0.1) is None
+        sender.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b'\1'))
+        sender.send(can.Message(is_error_frame=True, arbitration_id=0, data=b''))
+        assert bus.recv(1.0).arbitration_id == 0x100
+        assert bus.recv(1.0).is_error_frame
     finally:
         bus.shutdown()
         sender.shutdown()

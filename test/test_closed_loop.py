@@ -266,11 +266,15 @@ def test_the_hardware_path_diverges_on_the_unstable_case(observer, config_dir, t
     assert result['exit_codes'] == [0, 0, 0, 0]
 
 
-def test_two_sources_of_joint_states_are_an_error_naming_both(observer, processes, can_bus):
+@pytest.mark.parametrize('stray', ['stray_rig', 'sim_rig'])
+def test_two_sources_of_joint_states_are_an_error_naming_both(observer, processes, stray):
+    # A stray rig by another name, or one more sim_rig left running.
     processes('sim_rig', rate=100.0)
-    processes('sim_rig', rate=100.0, node_name='stray_rig')
+    processes('sim_rig', rate=100.0, node_name=stray)
     processes('stability_monitor', session='two')
     observer.reset('two')
+    expected = ' '.join(sorted(['/sim_rig', f'/{stray}']))
     assert spin(observer, lambda: observer.level == Level.ERROR
-                and observer.status['joint_state_publishers'] == '/sim_rig /stray_rig')
-    assert '/sim_rig' in observer.message and '/stray_rig' in observer.message
+                and observer.status['joint_state_publishers'] == expected)
+    assert '2 publishers of /joint_states' in observer.message
+    assert f'/{stray}' in observer.message

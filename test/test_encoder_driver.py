@@ -286,10 +286,7 @@ def test_frames_stop_error_within_the_timeout_and_no_joint_states_then_ok(
 def test_malformed_error_and_unexpected_frames_are_counted_and_decoding_goes_on(
         in_process, bus_channel):
     name, bus = bus_channel
-    # No receive filters: python-can's virtual bus would filter error frames out
-    # (SocketCAN delivers them past the filters), and strangers would not reach us.
-    node = driver(in_process, name, bus_factory=lambda interface, channel_name, bitrate, options,
-                  can_ids: open_bus(interface, channel_name, bitrate, options, ()))
+    node = driver(in_process, name)
     inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
     assert in_process.spin_until(lambda: node.status_values()['active'] == 'true')
     for k in range(50):
@@ -449,3 +446,58 @@ def test_a_destroyed_driver_leaves_no_garbage_that_crashes_a_collection(bus_chan
     finally:
         gc.enable()
     assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_a_refused_cyclic_timer_still_gets_the_encoder_started(in_process, bus_channel, capfd):
+    import canopen
+    # A CANopen node without 0x6200 (some encoders use 0x1800:05): the write is
+    # aborted, the NMT start still goes out.
+    network = canopen.Network(can.Bus(interface='virtual', channel=bus_channel[0]))
+    local = canopen.LocalNode(1, canopen.ObjectDictionary())
+    network.add_node(local)
+    network.connect()
+    try:
+        driver(in_process, bus_channel[0], encoder__nmt_start=True, encoder__cyclic_period_ms=5,
+               encoder__heartbeat_ms=0)
+        assert wait_until(lambda: local.nmt.state == 'OPERATIONAL')
+        assert 'NMT start sent to node 1' in capfd.readouterr().err
+    finally:
+        network.disconnect()
+
+
+class MuteBus(FlakyBus):
+    """A bus that receives but cannot send: an interface that is down."""
+
+    def send(self, message, timeout=None):
+        raise can.CanOperationError('Network is down')
+
+
+def test_a_bus_that_cannot_send_is_reopened_not_a_crash(in_process, bus_channel):
+    name, bus = bus_channel
+    FlakyBus.unplugged.clear()
+    node = driver(in_process, name, encoder__nmt_start=True,
+                  bus_factory=lambda interface, channel_name, bitrate, options, can_ids:
+                  MuteBus(channel_name, can_ids))
+    # The start sequence could not send: the driver takes the bus for failing.
+    assert in_process.spin_until(lambda: int(node.status_values()['reconnects']) >= 1)
+    assert node.status_values()['bus_errors'] != '0'
+
+
+def test_a_lost_nmt_start_is_sent_again(in_process, bus_channel):
+    import canopen
+    name, _ = bus_channel
+    from musculo_ros.can.sim_encoder import object_dictionary
+    network = canopen.Network(can.Bus(interface='virtual', channel=name))
+    local = canopen.LocalNode(1, object_dictionary(heartbeat_ms=50, cyclic_period_ms=0))
+    network.add_node(local)
+    network.connect()
+    starts = []
+    network.subscribe(0, lambda can_id, data, timestamp: starts.append(bytes(data)))
+    try:
+        network.unsubscribe(0, local.nmt.on_command)  # it loses every NMT command ...
+        local.nmt.send_command(0x80)  # ... and stays pre-operational, beating
+        driver(in_process, name, encoder__nmt_start=True, encoder__heartbeat_ms=0)
+        assert in_process.spin_until(lambda: starts.count(bytes([0x01, 0x01])) >= 2)
+    finally:
+        local.nmt.stop_heartbeat()
+        network.disconnect()

@@ -102,7 +102,8 @@ def test_rig_launch_file_starts_the_hardware_path():
     for node in nodes:
         assert node['package'].value == 'musculo_ros'
         executable(node['executable'].value)
-    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d'}
+    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d', 'dbc_file'}
+    assert _evaluate_default(path, 'dbc_file') == share / 'config' / 'joint_encoder.dbc'
     assert _evaluate_default(path, 'params_file') == share / 'config' / 'paper_rig_stable.yaml'
     assert _evaluate_default(path, 'encoder_params') == share / 'config' / 'encoder_cia406.yaml'
     assert (share / 'config' / 'joint_encoder.dbc').is_file()

@@ -389,7 +389,12 @@ def test_text(value, expected):
 def test_one_publisher_of_joint_states_is_no_error():
     assert several_sources(()) is None
     assert several_sources(('/sim_rig',)) is None
-    assert several_sources(('/sim_rig', '/sim_rig')) is None  # one node, two publishers
+
+
+def test_two_processes_of_one_name_are_two_sources():
+    # The incident: a stray sim_rig left running in the same domain.
+    message = several_sources(('/sim_rig', '/sim_rig'))
+    assert message is not None and '/sim_rig x2' in message
 
 
 def test_two_publishers_of_joint_states_are_an_error_naming_both(paper_config):

@@ -94,3 +94,16 @@ def test_an_nmt_reset_reboots_it(rig_bus):
     master.send(can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x81, 0x02])))
     assert wait_until(lambda: str(encoder.state) == 'pre-operational')
     assert bytearray([0x00]) in [m.data for m in _frames(master, 0x702)]
+
+
+@pytest.mark.parametrize('rate, expected', [(500, 1000), (1000, 1000), (200, 800)])
+def test_the_cyclic_timer_on_a_sample_grid_sends_every_due_frame(rig_bus, rate, expected):
+    # Samples on the k / rate grid with a 2 ms timer: rounding must skip none.
+    master, encoder = rig_bus
+    encoder.start()
+    encoder._node.sdo[0x6200].raw = 2
+    master.send(can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x01, 0x02])))
+    assert wait_until(lambda: str(encoder.state) == 'operational')
+    duration = 2.0 if rate >= 500 else 4.0
+    sent = sum(encoder.publish(k / rate, 0.0) for k in range(int(duration * rate)))
+    assert sent == expected

@@ -4,8 +4,8 @@ The python-can side: a bus from parameters, and a reader thread that notices its
 :func:`open_bus` builds any python-can interface (socketcan, pcan,
 kvaser, slcan, virtual, udp_multicast, ...) from ``can.interface``,
 ``can.channel``, ``can.bitrate`` and ``can.options``, with receive
-filters for the ids a protocol needs: SocketCAN and most adapters then
-filter in the kernel or the hardware. :class:`BusReader` receives on
+filters for the ids a protocol needs where the kernel applies them
+(SocketCAN; see :func:`receive_filters`). :class:`BusReader` receives on
 its own thread and hands each frame to a callback; when the bus raises
 (an adapter unplugged, an interface taken down) it reports the error
 once and stops, so that its owner can close the bus and reopen it.
@@ -51,9 +51,27 @@ def _option_value(text):
     return text
 
 
+# Interfaces that filter in the kernel and still deliver error frames.
+_KERNEL_FILTERS = ('socketcan',)
+
+
+def receive_filters(interface, can_ids):
+    """
+    Return the python-can receive filters for ``can_ids`` on ``interface``, or None.
+
+    Only SocketCAN gets them: it filters in the kernel and delivers error
+    frames past the filters. Elsewhere python-can filters in Python, which
+    costs as much as the driver's own check of the id and drops error
+    frames, so the driver takes every frame and sorts them itself.
+    """
+    if interface not in _KERNEL_FILTERS or not can_ids:
+        return None
+    return [{'can_id': can_id, 'can_mask': 0x7FF, 'extended': False} for can_id in can_ids]
+
+
 def open_bus(interface, channel, bitrate=0, options=None, can_ids=()):
     """
-    Open a python-can bus that receives only ``can_ids`` (11-bit) and error frames.
+    Open a python-can bus for ``can_ids`` (11-bit), filtered where the kernel does it.
 
     ``bitrate`` 0 leaves the bit rate as the interface has it (SocketCAN
     sets it with ``ip link``). Raises ``can.CanError`` (or ``OSError``)
@@ -62,9 +80,8 @@ def open_bus(interface, channel, bitrate=0, options=None, can_ids=()):
     arguments = dict(options or {})
     if bitrate:
         arguments['bitrate'] = bitrate
-    filters = [{'can_id': can_id, 'can_mask': 0x7FF, 'extended': False} for can_id in can_ids]
-    return can.Bus(interface=interface, channel=channel, can_filters=filters or None,
-                   **arguments)
+    return can.Bus(interface=interface, channel=channel,
+                   can_filters=receive_filters(interface, can_ids), **arguments)
 
 
 class BusReader:

@@ -20,8 +20,10 @@ No ROS here: the node (:mod:`musculo_ros.nodes.encoder_driver`) wires it.
 
 from dataclasses import dataclass
 import struct
+import threading
 import time
 
+import can
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from musculo_ros.can import cia406
@@ -33,6 +35,11 @@ SDO_TIMEOUT = 0.5
 # A pre-operational heartbeat within this long of a start sequence is that
 # sequence still taking effect, not a reboot (s).
 _START_GRACE = 1.0
+# Shortest time between two start sequences (s): an encoder that does not
+# answer must not keep the driver busy with SDO time-outs.
+_RETRY = 1.0
+# What a python-can bus raises when it cannot send (canopen passes them on).
+_SEND_ERRORS = (can.CanError, OSError, RuntimeError)
 
 
 @dataclass(frozen=True)
@@ -40,6 +47,15 @@ class Position:
     """A decoded position frame: the raw counter value."""
 
     counts: float
+
+
+@dataclass(frozen=True)
+class Emergency:
+    """An EMCY frame: the error code, the error register and the vendor's five bytes."""
+
+    code: int
+    register: int
+    vendor: bytes
 
 
 @dataclass(frozen=True)
@@ -51,6 +67,10 @@ class Rebooted:
 
 class StartFailed(Exception):
     """A step of the start sequence failed; the message says which and why."""
+
+
+class BusFailed(StartFailed):
+    """Nothing could be sent: the bus itself is failing."""
 
 
 PROTOCOLS = {}
@@ -98,7 +118,7 @@ class EncoderProtocol:
         raise NotImplementedError
 
     def start(self):
-        """Run the start sequence; return what it did, one line each; raise StartFailed."""
+        """Run the start sequence; return ``(ok, line)`` of each step; raise StartFailed."""
         return []
 
     def wants_start(self):
@@ -119,47 +139,54 @@ class Cia406Protocol(EncoderProtocol):
     field_range = 2 ** 32  # U32 or I32: a negative position sent as U32 wraps here
 
     def __init__(self, node_id=1, signed=False, nmt_start=True, cyclic_period_ms=0,
-                 sdo_timeout=SDO_TIMEOUT):
+                 heartbeat_ms=0, sdo_timeout=SDO_TIMEOUT):
         if not 1 <= node_id <= 127:
             raise InvalidParameter('encoder.node_id', f'must lie in [1, 127], got {node_id}')
-        if not 0 <= cyclic_period_ms <= 0xFFFF:
-            raise InvalidParameter('encoder.cyclic_period_ms',
-                                   f'must lie in [0, 65535] ms, got {cyclic_period_ms}')
+        for name, value in (('encoder.cyclic_period_ms', cyclic_period_ms),
+                            ('encoder.heartbeat_ms', heartbeat_ms)):
+            if not 0 <= value <= 0xFFFF:
+                raise InvalidParameter(name, f'must lie in [0, 65535] ms, got {value}')
         self.node_id = node_id
         self.signed = signed
         self.nmt_start = nmt_start
         self.cyclic_period_ms = cyclic_period_ms
+        self.heartbeat_ms = heartbeat_ms
         self.sdo_timeout = sdo_timeout
         self.bus = None
         self.state = None  # NmtState of the last heartbeat
+        self.emergencies = 0
         self._network = None
         self._node = None
+        # The reader thread (handle) and the executor's (start) share these.
+        self._lock = threading.Lock()
         self._restart = False
         self._started = False  # the start sequence went through since the last boot-up
         self._started_at = -float('inf')
         self._tpdo1 = cia406.tpdo1_cob_id(node_id)
         self._heartbeat = cia406.heartbeat_cob_id(node_id)
+        self._emcy = cia406.emcy_cob_id(node_id)
 
     @classmethod
     def from_parameters(cls, values):
         return cls(values['encoder.node_id'], values['encoder.signed'],
-                   values['encoder.nmt_start'], values['encoder.cyclic_period_ms'])
+                   values['encoder.nmt_start'], values['encoder.cyclic_period_ms'],
+                   values['encoder.heartbeat_ms'])
 
     def describe(self):
         return f'CiA 406 encoder, node {self.node_id}'
 
     def can_ids(self):
-        return (self._tpdo1, self._heartbeat, cia406.sdo_tx_cob_id(self.node_id),
-                cia406.emcy_cob_id(self.node_id))
+        return (self._tpdo1, self._heartbeat, cia406.sdo_tx_cob_id(self.node_id), self._emcy)
 
     def attach(self, bus):
         self.bus = bus
         # canopen's Network over our bus, without its own notifier: the driver
         # reads the bus and feeds it every frame that is not a position.
-        self._network = canopen.Network(bus)
-        self._node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
-        self._node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
-        self._network.add_node(self._node)
+        network = canopen.Network(bus)
+        node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
+        node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+        network.add_node(node)
+        self._network, self._node = network, node
 
     def detach(self):
         self.bus = self._network = self._node = None
@@ -168,31 +195,50 @@ class Cia406Protocol(EncoderProtocol):
         if can_id == self._tpdo1:
             return Position(cia406.decode_position(data, self.signed))
         if can_id == self._heartbeat:
-            state = cia406.decode_heartbeat(data)
+            return self._on_heartbeat(cia406.decode_heartbeat(data))
+        if can_id == self._emcy:
+            return self._on_emergency(data)
+        network = self._network  # read once: the executor may detach meanwhile
+        if network is not None:
+            network.notify(can_id, bytes(data), timestamp)  # SDO answers
+        return None
+
+    def _on_heartbeat(self, state):
+        with self._lock:
             previous, self.state = self.state, state
+            settled = time.monotonic() - self._started_at > _START_GRACE
             # A boot-up frame, or a fall back from operational or stopped (a
             # reset the driver did not see the boot-up of), needs a new start.
             if state is NmtState.BOOT_UP or (
                     state is NmtState.PRE_OPERATIONAL
-                    and previous in (NmtState.OPERATIONAL, NmtState.STOPPED)
-                    and time.monotonic() - self._started_at > _START_GRACE):
+                    and previous in (NmtState.OPERATIONAL, NmtState.STOPPED) and settled):
                 self._started = False
                 self._restart = True
                 return Rebooted(state)
-            if not self._started and state is not NmtState.OPERATIONAL:
-                self._restart = True  # heard at last: an encoder that was silent at start-up
+            if state is not NmtState.OPERATIONAL and (not self._started or (
+                    self.nmt_start and state is NmtState.PRE_OPERATIONAL and settled)):
+                # Heard at last (silent at start-up), or still pre-operational
+                # well after an NMT start that must have been lost.
+                self._restart = True
             return None
-        if self._network is not None:
-            self._network.notify(can_id, bytes(data), timestamp)  # SDO answers, EMCY
-        return None
+
+    def _on_emergency(self, data):
+        if len(data) != 8:
+            raise MalformedFrame('dlc', f'an EMCY frame has 8 bytes, got {len(data)}')
+        self.emergencies += 1
+        code, register = struct.unpack_from('<HB', bytes(data))
+        return Emergency(code, register, bytes(data[3:8]))
 
     def wants_start(self):
-        return self._restart
+        """Return whether to run the start sequence now (at most once a second)."""
+        with self._lock:
+            return self._restart and time.monotonic() - self._started_at >= _RETRY
 
     def defer_start(self):
         """Start once the encoder is heard (it did not answer at start-up)."""
-        self._started = False
-        self._restart = False
+        with self._lock:
+            self._started = False
+            self._restart = False
 
     def check(self):
         """Read the device type (0x1000); return a line saying what answered."""
@@ -204,6 +250,8 @@ class Cia406Protocol(EncoderProtocol):
         except SdoAbortedError as error:
             # It answered: it is there, whatever its dictionary lacks.
             return f'node {self.node_id} did not give its device type 0x1000 (abort {error})'
+        except _SEND_ERRORS as error:
+            raise BusFailed(f'cannot send on the bus: {error}') from None
         device_type = struct.unpack('<I', raw[:4].ljust(4, b'\0'))[0]
         profile = device_type & 0xFFFF
         note = '' if profile == cia406.ENCODER_PROFILE else \
@@ -211,26 +259,42 @@ class Cia406Protocol(EncoderProtocol):
         return f'node {self.node_id}: device type 0x{device_type:08X}{note}'
 
     def start(self):
-        """NMT start and the cyclic timer, as configured; return what was done."""
-        self._restart = False
-        self._started_at = time.monotonic()
-        self._started = True
-        done = []
-        if self.cyclic_period_ms > 0:
-            try:
-                self._node.sdo.download(*cia406.CYCLIC_TIMER,
-                                        struct.pack('<H', self.cyclic_period_ms))
-            except SdoAbortedError as error:
-                raise StartFailed(f'writing the cyclic timer 0x6200 = {self.cyclic_period_ms} ms '
-                                  f'was refused: abort {error}') from None
-            except SdoCommunicationError as error:
-                raise StartFailed(f'writing the cyclic timer 0x6200: no SDO answer from node '
-                                  f'{self.node_id} ({error})') from None
-            done.append(f'cyclic timer 0x6200 = {self.cyclic_period_ms} ms')
-        if self.nmt_start:
-            self._node.nmt.send_command(int(NmtCommand.START))
-            done.append(f'NMT start sent to node {self.node_id}')
-        return done
+        """
+        Write the heartbeat time and cyclic timer, then NMT start, as configured.
+
+        Returns the lines to log, as ``(ok, text)``: a refused or unanswered
+        SDO write is reported and the sequence goes on (an encoder without
+        0x6200 still starts, at its own rate). Raises BusFailed when
+        nothing can be sent at all (the bus is failing).
+        """
+        with self._lock:
+            self._restart = False
+            self._started_at = time.monotonic()
+        report = []
+        writes = ((cia406.PRODUCER_HEARTBEAT_TIME, self.heartbeat_ms, 'heartbeat time 0x1017'),
+                  (cia406.CYCLIC_TIMER, self.cyclic_period_ms, 'cyclic timer 0x6200'))
+        try:
+            for (index, subindex), value, name in writes:
+                if value > 0:
+                    report.append(self._write(index, subindex, value, name))
+            if self.nmt_start:
+                self._node.nmt.send_command(int(NmtCommand.START))
+                report.append((True, f'NMT start sent to node {self.node_id}'))
+        except _SEND_ERRORS as error:
+            raise BusFailed(f'cannot send on the bus: {error}') from None
+        with self._lock:
+            self._started = True
+        return report
+
+    def _write(self, index, subindex, value, name):
+        try:
+            self._node.sdo.download(index, subindex, struct.pack('<H', value))
+        except SdoAbortedError as error:
+            return False, f'writing the {name} = {value} ms was refused: abort {error}'
+        except SdoCommunicationError as error:
+            return False, (f'writing the {name} = {value} ms: no SDO answer from node '
+                           f'{self.node_id} ({error})')
+        return True, f'{name} = {value} ms'
 
 
 @register('dbc')

@@ -11,13 +11,14 @@ No ROS here.
 """
 
 import math
-import threading
 
 import canopen
 from canopen.objectdictionary import datatypes, ODVariable
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import NmtCommand, NmtState
 
+# Slack (s) on the cyclic timer's grid against rounding of the caller's times.
+_SLACK = 1e-9
 # Multi-turn absolute rotary encoder (CiA 406 profile, device type 0x00020196).
 DEVICE_TYPE = 0x00020196
 
@@ -77,8 +78,8 @@ class SimulatedEncoder:
         self.scaling = scaling
         self.signed = signed
         self.frames_sent = 0
-        self._lock = threading.Lock()
-        self._last_sent = -math.inf
+        self._next_due = -math.inf  # caller's time of the next TPDO1 under the cyclic timer
+        self._grid_start = None
         self._network = canopen.Network(bus)
         self._node = canopen.LocalNode(node_id, object_dictionary(heartbeat_ms,
                                                                   cyclic_period_ms))
@@ -89,7 +90,11 @@ class SimulatedEncoder:
 
     @property
     def state(self):
-        return NmtState(self._node.nmt._state)
+        """Return the NMT state, None for one outside CiA 406's (sleep, standby)."""
+        try:
+            return NmtState(self._node.nmt._state)
+        except ValueError:
+            return None
 
     @property
     def cyclic_period(self):
@@ -114,13 +119,26 @@ class SimulatedEncoder:
             self.reboot()
 
     def publish(self, t, theta):
-        """Send TPDO1 for the angle ``theta`` (rad) at time ``t`` (s), if it is due."""
-        if self.state is not NmtState.OPERATIONAL or t - self._last_sent < self.cyclic_period:
+        """
+        Send TPDO1 for the angle ``theta`` (rad) at time ``t`` (s), if it is due.
+
+        Due once per cyclic timer period, on the grid of the first frame's
+        time (with a nanosecond of slack, so that rounding in the caller's
+        sample times never skips one). Raises ``can.CanError`` when the bus
+        cannot send.
+        """
+        if self.state is not NmtState.OPERATIONAL or t < self._next_due - _SLACK:
             return False
+        period = self.cyclic_period
         counts = counts_of(theta, self.scaling, self.signed)
         self._node.sdo[cia406.POSITION_VALUE[0]].raw = counts % 2 ** 32
         self._network.send_message(self._tpdo1, cia406.encode_position(counts, self.signed))
-        self._last_sent = t
+        if period > 0.0:
+            if self._grid_start is None:
+                self._grid_start = t
+            # The next point of the grid from the first frame: no sum of periods to drift.
+            periods = math.floor((t - self._grid_start) / period + 1e-6) + 1
+            self._next_due = self._grid_start + periods * period
         self.frames_sent += 1
         return True
 

@@ -149,7 +149,8 @@ ENCODER_PARAMETERS = (
     ParamSpec('encoder.direction', 1, '-',
               '+1 or -1: the sign of the joint angle per count', -1, 1),
     ParamSpec('encoder.zero_offset', 0.0, 'rad',
-              'joint angle at zero counts (the zero service sets it)', -100.0, 100.0),
+              'joint angle at zero counts (the zero service sets it; a multi-turn counter '
+              'may need thousands of rad)', -1e9, 1e9),
     ParamSpec('encoder.zero_reference', -5.0 * math.pi / 18.0, 'rad',
               'angle the zero service gives the current position (default: the held '
               'start angle of the experiment)', -math.pi, math.pi),
@@ -162,8 +163,8 @@ ENCODER_PARAMETERS = (
     ParamSpec('encoder.timeout', 0.5, 's',
               'no frame for this long is an ERROR, and no joint state goes out', 0.001, 60.0),
     ParamSpec('encoder.heartbeat_ms', 100, 'ms',
-              "the heartbeat period (0x1017) of sim_rig's simulated encoder (0: none)",
-              0, 65535),
+              'heartbeat period (0x1017) the driver writes at start-up, and that of '
+              "sim_rig's simulated encoder (0: leave it, none)", 0, 65535),
 )
 
 ENCODER_DRIVER_PARAMETERS = CAN_PARAMETERS + ENCODER_PARAMETERS + (

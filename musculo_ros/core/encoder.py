@@ -109,6 +109,11 @@ class VelocityEstimator:
         self._last = None  # (time s, angle rad)
         self.velocity = 0.0
 
+    def shift(self, offset):
+        """Move the last angle by ``offset`` rad (the zero moved): no jump in the velocity."""
+        if self._last is not None:
+            self._last = (self._last[0], self._last[1] + offset)
+
     def __call__(self, t, theta):
         """Take the angle ``theta`` (rad) received at ``t`` (s); return the velocity."""
         if self._last is not None:

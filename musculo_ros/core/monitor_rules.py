@@ -15,6 +15,7 @@ The stability monitor's rules, free of ROS: what a command is, what a run report
   another command) is never taken for the verdict of the current one.
 """
 
+import collections
 import enum
 import math
 
@@ -120,16 +121,19 @@ def several_sources(publishers):
     """
     Return the ERROR message when more than one node publishes joint states, else None.
 
-    ``publishers`` are the fully qualified names of the nodes publishing
-    ``/joint_states``. Two rigs in one domain (a stray ``sim_rig`` beside
-    ``encoder_driver``, say) interleave their angles: no verdict on that
-    mix would mean anything.
+    ``publishers`` are the fully qualified node names of the publishers
+    of ``/joint_states``, one per publisher: two processes of the same
+    name (a stray ``sim_rig`` left running) count twice. Two rigs in one
+    domain interleave their angles: no verdict on that mix would mean
+    anything.
     """
-    names = sorted(set(publishers))
-    if len(names) <= 1:
+    if len(publishers) <= 1:
         return None
-    return (f'{len(names)} nodes publish /joint_states ({", ".join(names)}): no verdict on '
-            'a mix of two rigs; stop all but one')
+    counts = collections.Counter(publishers)
+    names = ', '.join(name if count == 1 else f'{name} x{count}'
+                      for name, count in sorted(counts.items()))
+    return (f'{len(publishers)} publishers of /joint_states ({names}): no verdict on a mix '
+            'of two rigs; stop all but one')
 
 
 def level_and_message(tracker, mismatched=False, sources_error=None):
@@ -194,7 +198,7 @@ def status_values(tracker, session, mismatched=False, publishers=()):
         'resting_place': (tracker.resting_place().value if state is RunState.DIVERGED
                           else 'none'),
         'parameter_mismatch': text(mismatched),
-        'joint_state_publishers': ' '.join(sorted(set(publishers))) or 'none',
+        'joint_state_publishers': ' '.join(sorted(publishers)) or 'none',
     }
 
 

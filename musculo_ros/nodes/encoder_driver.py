@@ -40,7 +40,8 @@ import time
 
 from musculo_ros.can.bus import bus_options, BusReader, open_bus
 from musculo_ros.can.cia406 import MalformedFrame
-from musculo_ros.can.protocols import make_protocol, Position, Rebooted, StartFailed
+from musculo_ros.can.protocols import (BusFailed, Emergency, make_protocol, Position, Rebooted,
+                                       StartFailed)
 from musculo_ros.core.config import ENCODER_DRIVER_PARAMETERS
 from musculo_ros.core.encoder import (Backoff, EncoderScaling, FrameWatch, LinkState,
                                       Unwrapper, VelocityEstimator)
@@ -113,10 +114,23 @@ class EncoderDriver(LifecycleNode):
         self.create_timer(1.0 / values['diagnostic_rate'], self._publish_diagnostics,
                           clock=steady)
         self.get_logger().info(f'{self._protocol.describe()} on {self._describe_bus()}')
-        if values['autostart']:
-            self.trigger_configure()
-            if self._bus is not None:
-                self.trigger_activate()
+        self._autostart = values['autostart']
+        self._autostart_at = None  # steady-clock time of the next configure attempt
+        if self._autostart:
+            self._start_up()
+
+    def _start_up(self):
+        """Configure and activate; retried with back-off while the bus cannot be opened."""
+        self.trigger_configure()
+        if self._bus is None:
+            delay = self._backoff.next_delay()
+            self._autostart_at = time.monotonic() + delay
+            self.get_logger().warning(f'configure failed: trying again in {delay:.1f} s',
+                                      throttle_duration_sec=5.0)
+            return
+        self._autostart_at = None
+        self._backoff.reset()
+        self.trigger_activate()
 
     def _describe_bus(self):
         interface, channel, bitrate, _ = self._bus_arguments
@@ -130,12 +144,18 @@ class EncoderDriver(LifecycleNode):
         except Exception as error:  # any interface's failure to open
             self.get_logger().error(f'cannot open {self._describe_bus()}: {error}')
             return TransitionCallbackReturn.FAILURE
-        self._check_and_start()
+        try:
+            self._check_and_start()
+        except Exception as error:  # a bug: no bus or reader thread left behind it
+            self._close()
+            self.get_logger().error(f'configure failed: {error!r}')
+            return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
+        result = super().on_activate(state)
         self._active = True
-        return super().on_activate(state)
+        return result
 
     def on_deactivate(self, state):
         self._active = False
@@ -171,6 +191,7 @@ class EncoderDriver(LifecycleNode):
             self._protocol.attach(bus)
             self._unwrap.reset()
             self._velocity.reset()
+            self._stamp_offset = None  # an adapter's clock may restart with it
             self._watch.bus_up = True
         self._reader = BusReader(bus, self._on_frames, self._on_bus_failure)
 
@@ -200,18 +221,34 @@ class EncoderDriver(LifecycleNode):
         try:
             if check is not None:
                 self.get_logger().info(check())
+        except BusFailed as error:
+            return self._sending_failed(error)
         except StartFailed as error:
-            self.get_logger().warning(f'{error}; it is started once it is heard')
+            self.get_logger().warning(f'{error}; it is started once it is heard',
+                                      throttle_duration_sec=5.0)
             self._protocol.defer_start()
             return
         try:
-            for line in self._protocol.start():
-                self.get_logger().info(line)
-        except StartFailed as error:
-            self.get_logger().error(str(error))
+            for ok, line in self._protocol.start():
+                if ok:
+                    self.get_logger().info(line)
+                else:
+                    self.get_logger().error(line)
+        except BusFailed as error:
+            self._sending_failed(error)
+
+    def _sending_failed(self, error):
+        # Nothing could be sent: the bus is failing; the supervisor reopens it.
+        self.get_logger().error(f'the start sequence failed: {error}')
+        with self._lock:
+            if self._bus_failure is None:
+                self._bus_failure = error
+                self._watch.bus_errors += 1
 
     def _supervise(self):
         now = time.monotonic()
+        if self._autostart_at is not None and now >= self._autostart_at:
+            self._start_up()
         if self._bus_failure is not None and self._bus is not None:
             self.get_logger().error(f'bus {self._describe_bus()} failed: {self._bus_failure}; '
                                     'closing it and reopening')
@@ -234,7 +271,8 @@ class EncoderDriver(LifecycleNode):
                 self.get_logger().info(f'bus {self._describe_bus()} is back')
                 self._check_and_start()
         if self._bus is not None and self._protocol.wants_start():
-            self.get_logger().warning('the encoder is there and not started: starting it')
+            self.get_logger().warning('the encoder is there and not started: starting it',
+                                      throttle_duration_sec=5.0)
             self._check_and_start()
         self._log_link_state(now)
 
@@ -250,6 +288,8 @@ class EncoderDriver(LifecycleNode):
         elif state is LinkState.OK and self._link_state is not None:
             self.get_logger().info('position frames are arriving')
         self._link_state = state
+        # At once, not at the next diagnostic period: ERROR within encoder.timeout.
+        self._publish_diagnostics()
 
     # --- frames: the reader thread -----------------------------------------------
 
@@ -291,6 +331,11 @@ class EncoderDriver(LifecycleNode):
                 self._unwrap.reset()
                 self._velocity.reset()
             self.get_logger().warning(f'the encoder reports {event.state}: it rebooted')
+        elif isinstance(event, Emergency):
+            self.get_logger().warning(
+                f'the encoder reports an emergency: error code 0x{event.code:04X}, register '
+                f'0x{event.register:02X}, vendor data {event.vendor.hex()}',
+                throttle_duration_sec=topics.WARN_THROTTLE)
         return None
 
     def _on_position(self, raw, received):
@@ -340,6 +385,10 @@ class EncoderDriver(LifecycleNode):
         except InvalidParameter as error:
             return SetParametersResult(successful=False, reason=str(error))
         with self._lock:
+            if self._last_counts is not None:
+                # The same count reads differently now: move the filter's last angle too.
+                self._velocity.shift(scaling.angle(self._last_counts)
+                                     - self._scaling.angle(self._last_counts))
             self._scaling = scaling
             if velocity.cutoff != self._velocity.cutoff:
                 self._velocity = velocity
@@ -366,6 +415,7 @@ class EncoderDriver(LifecycleNode):
                 'bus_errors': str(watch.bus_errors),
                 'reconnects': str(watch.reconnects),
                 'reboots': str(watch.reboots),
+                'emergencies': str(getattr(self._protocol, 'emergencies', 0)),
                 'last_frame_age': 'inf' if math.isinf(age) else f'{age:.3f}',
                 'encoder_state': str(getattr(self._protocol, 'state', None) or 'unknown'),
                 'active': str(self._active).lower(),

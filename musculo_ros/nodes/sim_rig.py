@@ -40,6 +40,7 @@ import math
 import sys
 import time
 
+import can
 from musculo_ros.can.bus import bus_options, open_bus
 from musculo_ros.can.cia406 import NMT_COB_ID, SDO_RX_BASE
 from musculo_ros.can.sim_encoder import SimulatedEncoder
@@ -127,9 +128,14 @@ class SimRig(Node):
         except Exception as error:  # any interface's failure to open
             raise InvalidParameter('can.interface', f'cannot open {values["can.interface"]} '
                                                     f'{values["can.channel"]}: {error}') from None
-        encoder = SimulatedEncoder(bus, node_id, scaling, values['encoder.signed'],
-                                   values['encoder.heartbeat_ms'])
-        encoder.start()
+        try:
+            encoder = SimulatedEncoder(bus, node_id, scaling, values['encoder.signed'],
+                                       values['encoder.heartbeat_ms'])
+            encoder.start()
+        except Exception as error:  # the bus opened but cannot send
+            bus.shutdown()
+            raise InvalidParameter('can.interface', f'the simulated encoder cannot start on '
+                                                    f'{values["can.channel"]}: {error}') from None
         return encoder
 
     def destroy_node(self):
@@ -215,7 +221,10 @@ class SimRig(Node):
 
     def _publish_sample(self, sim_time, theta, omega):
         if self._encoder is not None:
-            self._encoder.publish(sim_time, theta)
+            try:
+                self._encoder.publish(sim_time, theta)
+            except can.CanError as error:  # a full or failing bus: the frame is lost
+                self.get_logger().warning(f'TPDO1 not sent: {error}', throttle_duration_sec=5.0)
         else:
             self._joint_states.publish(topics.joint_state_message(
                 self._epoch + sim_time, self._joint_name, theta, omega, self._rig.torque()))

@@ -115,6 +115,8 @@ class StabilityMonitor(Node):
         except ValueError as error:
             return self._drop('a joint state', error)
         self._last_joint_state = time.monotonic()
+        if len(self._joint_state_sources) > 1:
+            return  # two rigs' samples interleaved: judged by nobody (the status says ERROR)
         before = self._tracker.state
         after = self._tracker.update(sample.t, sample.theta, sample.omega, sample.effort)
         self._log_transition(before, after)
@@ -129,8 +131,9 @@ class StabilityMonitor(Node):
 
     def _check_sources(self):
         infos = self.get_publishers_info_by_topic(f'/{topics.JOINT_STATES}')
-        publishers = tuple(sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                                   for i in infos}))
+        # One entry per publisher: two processes of one name count twice.
+        publishers = tuple(sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                  for i in infos))
         if publishers != self._joint_state_sources:
             error = several_sources(publishers)
             if error is not None:
