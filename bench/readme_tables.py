@@ -237,8 +237,37 @@ def encoder_table(section):
     ]
 
 
+def batch_table(section):
+    """Return the lines of the batch-integration table."""
+    settings = section['settings']
+    rows = [
+        f'`bench/bench_batch.py` (basin_map\'s workload: {settings["grid"]} x '
+        f'{settings["grid"]} initial states of `{settings["case"]}`, θ over the joint range '
+        f'and ω in ±{settings["omega_max_rad_s"]:g} rad/s, {settings["t_end_s"]:g} s each; '
+        f'every method at the loosest tolerance whose end states stay within '
+        f'{settings["accuracy_rad"]:g} rad of the reference on a random sample of '
+        f'{settings["sample"]}, scipy timed on that sample and scaled to the grid) on '
+        f'{machine_line(section)}:',
+        '',
+        '| method | rtol | grid time | evaluations per trajectory (median) | max error |',
+        '|---|---|---|---|---|',
+        f'| `integrate_many` (NumPy, vectorised DOPRI5) | {section["batch_rtol"]:g} | '
+        f'{number(section["batch_seconds"])} s | '
+        f'{number(section["batch_evaluations_median"])} | '
+        f'{section["batch_max_error_rad"]:.1e} rad |',
+    ]
+    for method, row in section['scipy'].items():
+        rows.append(f'| scipy `solve_ivp` {method}, one trajectory at a time | {row["rtol"]:g} | '
+                    f'{number(row["grid_seconds_scaled"])} s (scaled) | '
+                    f'{number(row["evaluations_median"])} | {row["max_error_rad"]:.1e} rad |')
+    rows += ['', f'Speed-up against the best scipy loop: '
+                 f'{number(section["speedup_against_best_scipy"])}x.']
+    return rows
+
+
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
-          ('closed_loop_load', load_table), ('encoder_driver', encoder_table))
+          ('closed_loop_load', load_table), ('encoder_driver', encoder_table),
+          ('batch', batch_table))
 
 
 def main(argv=None):
