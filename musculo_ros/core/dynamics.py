@@ -61,6 +61,7 @@ class PenalisedRig:
         self.tensions = np.zeros(2)
         self.steps = 0
         self.held = False
+        self.crossings = []  # (t, theta, omega) at every joint-limit crossing, in order
         self._limits = (dynamics.theta_min, dynamics.theta_max)
         self._restart(float(t0), np.array([theta0, omega0], dtype=float))
 
@@ -145,7 +146,9 @@ class PenalisedRig:
         self._piece = dense
         if crossing is not None:
             # Restart on the limit so that no step straddles the kink of the penalty.
-            self._new_solver(crossing, dense(crossing))
+            state = dense(crossing)
+            self.crossings.append((float(crossing), float(state[0]), float(state[1])))
+            self._new_solver(crossing, state)
 
     def _first_crossing(self, dense, t_old, t_new):
         samples = np.linspace(t_old, t_new, _CROSSING_SAMPLES + 2)

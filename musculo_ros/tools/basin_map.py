@@ -3,6 +3,7 @@
 
     ros2 run musculo_ros basin_map --params-file FILE [--theta-d RAD] [--grid N M]
         [--omega-max RAD_S] [--t-end S] [--out FILE.png] [--json]
+    ros2 run musculo_ros basin_map --params-file FILE --epsilon-study [--t-end S] [--json]
 
 Simulates the penalised equation eq:peq from an N x M grid of initial
 states (theta over the joint range, omega in [-omega_max, omega_max])
@@ -12,9 +13,18 @@ classes in the phase plane, with the monitor's energy estimate of the
 basin drawn over them and theta_d and the equilibria marked; ``--json``
 prints the count of each class and ``fraction``, the share of the grid
 that reaches theta_d. Exit status 0, or 2 with one line on bad input.
+
+``--epsilon-study`` instead integrates the case from its theta0 for
+epsilon = 1e-2 ... 1e-6 and prints, for each, the deepest penetration
+beyond a limit, the sup-norm difference from the previous epsilon, the
+observed order of convergence and what the link does at the wall
+(:mod:`musculo_ros.core.penalty_limit`): the numerical side of the
+paper's remark that theta^epsilon converges to the solution of an
+obstacle problem as epsilon -> 0.
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -24,6 +34,7 @@ from musculo_ros.core.basin import basin_grid, EndClass, energy_estimate
 from musculo_ros.core.config import config_from_file
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.penalty_limit import epsilon_study
 from musculo_ros.core.stability import analyse
 import numpy as np
 
@@ -48,6 +59,8 @@ def build_parser():
                         help='simulated seconds per trajectory (default 10)')
     parser.add_argument('--out', default=None, metavar='FILE.png', help='write the figure')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--epsilon-study', action='store_true',
+                        help='the limit epsilon -> 0 from theta0 instead of a map')
     return parser
 
 
@@ -75,6 +88,8 @@ def main(argv=None):
     except InvalidParameter as error:
         print(f'basin_map: error: {error}', file=sys.stderr)
         return 2
+    if args.epsilon_study:
+        return _epsilon_study(config, analysis, args)
     start = time.perf_counter()
     result = basin_grid(config, analysis, tuple(args.grid), args.omega_max, args.t_end)
     elapsed = time.perf_counter() - start
@@ -101,6 +116,34 @@ def main(argv=None):
               f'theta_d {result.fraction:.4f} ({elapsed:.1f} s)'
               + (f'; figure {args.out}' if args.out else ''))
     return 0
+
+
+def _epsilon_study(config, analysis, args):
+    runs = epsilon_study(config, analysis.tensions, t_end=args.t_end)
+    if args.json:
+        print(json.dumps({'params_file': args.params_file, 'theta0': config.theta0,
+                          't_end': args.t_end,
+                          'runs': [{k: (None if isinstance(v, float) and math.isnan(v) else v)
+                                    for k, v in dataclasses.asdict(run).items()}
+                                   for run in runs]}))
+        return 0
+    print(f'basin_map: the limit epsilon -> 0 of eq:peq from theta0 = {config.theta0:.6f} rad '
+          f'over {args.t_end:g} s ({args.params_file})')
+    print(f'{"epsilon":>9} {"penetration":>12} {"sup |d theta|":>14} {"order":>6} '
+          f'{"contacts":>8} {"restitution":>11} {"1st contact":>12} {"steps":>7}')
+    for run in runs:
+        print(f'{run.epsilon:9.0e} {run.penetration:12.3e} {_e(run.sup_difference):>14} '
+              f'{_f(run.order):>6} {run.contacts:8d} {_f(run.restitution, 4):>11} '
+              f'{_e(run.contact_time, "s"):>12} {run.steps:7d}')
+    return 0
+
+
+def _e(value, unit='rad'):
+    return '-' if math.isnan(value) else f'{value:.3e}' + (' s' if unit == 's' else '')
+
+
+def _f(value, digits=2):
+    return '-' if math.isnan(value) else f'{value:.{digits}f}'
 
 
 def draw(config, analysis, result, path):
