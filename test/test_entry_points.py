@@ -25,6 +25,11 @@ NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver')
 STOP_WAIT = 10.0
 
 
+def _default_stops():
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, signal.SIG_DFL)
+
+
 def _wait_for_exit(process, timeout=STOP_WAIT):
     try:
         return process.wait(timeout)
@@ -56,9 +61,12 @@ def test_a_stop_at_a_random_moment_of_start_up_is_clean(tmp_path, name, sig):
 def test_a_signal_before_the_node_handles_signals_ends_it(tmp_path, name):
     # Without the harness's blocking, a signal in the interpreter's own start
     # (before the package's first line) meets Python's default: the process
-    # ends all the same, and promptly.
+    # ends all the same, and promptly. The child starts from the default
+    # dispositions: a runner started in the background by a shell without
+    # job control ignores SIGINT, and its children would inherit that.
     with open(tmp_path / 'log', 'w') as log:
-        process = subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT)
+        process = subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT,
+                                   preexec_fn=_default_stops)
         process.send_signal(signal.SIGINT)
         # 0 once the package took the signals over; otherwise whatever Python's
         # default gives at that point (a KeyboardInterrupt, or an abort in the

@@ -94,6 +94,10 @@ class NodeProcess:
 
 
 def _block_stops():
+    # Defaults first: a runner started in the background by a shell without job
+    # control ignores SIGINT, and the node would inherit that.
+    for number in _STOP_SIGNALS:
+        signal.signal(number, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
 
 
