@@ -29,6 +29,7 @@ setup(
             'closed_loop_demo = musculo_ros.nodes.entry_points:closed_loop_demo',
             'commander = musculo_ros.nodes.entry_points:commander',
             'encoder_driver = musculo_ros.nodes.entry_points:encoder_driver',
+            'recorder = musculo_ros.nodes.entry_points:recorder',
             'sim_rig = musculo_ros.nodes.entry_points:sim_rig',
             'stability_monitor = musculo_ros.nodes.entry_points:stability_monitor',
             'stability_report = musculo_ros.nodes.entry_points:stability_report',

@@ -196,9 +196,24 @@ MONITOR_PARAMETERS = (
               'status (empty: a random one)'),
 )
 
+RECORDER_PARAMETERS = (
+    ParamSpec('output', '', '-',
+              'directory of the bag to write, which must not exist (empty: '
+              'rosbag2_YYYY_MM_DD-HH_MM_SS in the working directory, as ros2 bag record)'),
+    ParamSpec('storage', 'mcap', '-', 'rosbag2 storage plugin', choices=('mcap', 'sqlite3')),
+    ParamSpec('topics', ('/joint_states', '/tension_setpoints', '/theta_d', '/diagnostics',
+                         '/clock'), '-',
+              'topics to record, each once a publisher of it appears'),
+    ParamSpec('discovery_period', 0.1, 's',
+              'how often the ROS graph is searched for publishers of the topics', 0.01, 10.0),
+    ParamSpec('diagnostic_rate', 1.0, 'Hz',
+              'statuses of the recording on /diagnostics per second of wall time', 0.1, 10.0),
+)
+
 # Every parameter some node of the package declares: a name outside these
 # (a typo such as thetad) is an error, wherever it is given.
 ALL_PARAMETERS = (RIG_PARAMETERS + COMMANDER_PARAMETERS + SIM_RIG_PARAMETERS + MONITOR_PARAMETERS
+                  + tuple(spec for spec in RECORDER_PARAMETERS if spec.name != 'diagnostic_rate')
                   + tuple(spec for spec in ENCODER_DRIVER_PARAMETERS
                           if spec.name not in ('joint_name', 'diagnostic_rate')))
 
@@ -277,6 +292,10 @@ def check_value(spec, value):
                 isinstance(x, float) and math.isfinite(x) and x >= 0.0 for x in value):
             raise InvalidParameter(spec.name, f'must be {len(spec.default)} finite, non-negative '
                                               f'numbers in {spec.unit}, got {list(value)}')
+    elif spec.kind is tuple:
+        if not value or not all(isinstance(x, str) and x for x in value):
+            raise InvalidParameter(spec.name, f'must be a non-empty list of non-empty strings, '
+                                              f'got {list(value)}')
     elif spec.kind is int and (isinstance(value, bool) or not isinstance(value, int)):
         raise InvalidParameter(spec.name, f'must be an integer in {spec.unit}, got {value!r}')
     elif not isinstance(value, spec.kind):

@@ -49,6 +49,11 @@ def encoder_driver():
     return _run('musculo_ros.nodes.encoder_driver')
 
 
+def recorder():
+    """``ros2 run musculo_ros recorder``."""
+    return _run('musculo_ros.nodes.recorder')
+
+
 def sim_rig():
     """``ros2 run musculo_ros sim_rig``."""
     return _run('musculo_ros.nodes.sim_rig')

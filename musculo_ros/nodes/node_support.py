@@ -32,10 +32,11 @@ from rclpy.signals import SignalHandlerOptions
 # Longest a stop request waits for the spin loop (s).
 _STOP_POLL = 0.1
 _TYPE_NAMES = {float: 'double', bool: 'bool', str: 'string', int: 'integer',
-               list: 'double array (write [1.0, 2.0])'}
+               list: 'double array (write [1.0, 2.0])', tuple: 'string array (write [a, b])'}
 _ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL,
               str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
-              list: ParameterType.PARAMETER_DOUBLE_ARRAY}
+              list: ParameterType.PARAMETER_DOUBLE_ARRAY,
+              tuple: ParameterType.PARAMETER_STRING_ARRAY}
 # Names every rclpy node knows without declaring them in our specs.
 _ROS_NAMES = ('use_sim_time', 'start_type_description_service')
 _ROS_PREFIXES = ('qos_overrides.',)
@@ -90,7 +91,7 @@ def declare_parameters(node, specs, live=()):
                                               f'{unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
-        values[spec.name] = (list(parameter.value) if spec.kind is list
+        values[spec.name] = (spec.kind(parameter.value) if spec.kind in (list, tuple)
                              else parameter.value)
     for spec in specs:
         check_value(spec, values[spec.name])
@@ -178,6 +179,10 @@ def run(node_class, args=None):
     try:
         while not shutdown.requested():
             executor.spin_once(timeout_sec=_STOP_POLL)
+        # A node that must not lose what is queued for it (the recorder) takes it now.
+        drain = getattr(node, 'drain', None)
+        if drain is not None:
+            drain(executor)
     except ExternalShutdownException:
         pass
     finally:

@@ -65,6 +65,16 @@ def publisher(node, topic, lifecycle=False):
     return node.create_publisher(message_type, topic, qos)
 
 
+def contract(topic):
+    """
+    Return ``(message type, QoS)`` of ``topic``, or None if the package does not publish it.
+
+    ``topic`` relative (``joint_states``) or absolute in the root namespace
+    (``/joint_states``), as a recorder's topic list gives it.
+    """
+    return _CONTRACT.get(topic[1:] if topic.startswith('/') else topic)
+
+
 def subscription(node, topic, callback):
     """Create ``node``'s subscription to ``topic`` with the topic's type and QoS."""
     message_type, qos = _CONTRACT[topic]
@@ -75,6 +85,7 @@ def subscription(node, topic, callback):
 STATUS_NAME = 'musculo_ros/stability'
 ENCODER_STATUS_NAME = 'musculo_ros/encoder'
 COMMANDER_STATUS_NAME = 'musculo_ros/commander'
+RECORDER_STATUS_NAME = 'musculo_ros/recorder'
 HARDWARE_ID = 'musculo_ros_rig'
 
 # At most one warning about dropped messages per this many seconds.

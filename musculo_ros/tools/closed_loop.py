@@ -160,6 +160,7 @@ class Observer(Node):
         self.joint_name = joint_name
         self.status = self.level = self.message = self.joint_state = self.setpoint = None
         self.theta_d = self.clock = None
+        self.recorder_status = None
         self.joint_states = self.setpoints = self.ignored_statuses = self.malformed = 0
         self.trajectory = []  # (stamp s, position rad, velocity rad/s, effort N m or None)
 
@@ -169,6 +170,14 @@ class Observer(Node):
                 self.ignored_statuses += 1
                 continue
             self.status, self.level, self.message = values, level, text
+        for _, _, values in topics.parse_statuses(message, topics.RECORDER_STATUS_NAME):
+            self.recorder_status = values
+
+    def recorded(self, topic):
+        """Return how many messages of ``topic`` the recorder last said it holds (0: none)."""
+        if self.recorder_status is None:
+            return 0
+        return int(self.recorder_status.get(f'messages /{topic}', '0'))
 
     def _on_joint_state(self, message):
         try:
@@ -258,7 +267,7 @@ VERDICTS = ('converged', 'diverged')
 
 
 def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60.0,
-             log_dir=None, interrupted=None):
+             log_dir=None, interrupted=None, record=None, storage='mcap'):
     """
     Run one case in closed loop on /clock; return what its own monitor reported.
 
@@ -270,24 +279,37 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
     count: a late status of an earlier case can never be taken for this
     one's verdict. ``interrupted`` is passed on to
     :meth:`Observer.spin_until`.
+
+    ``record``: the path of a bag to record the run into (``storage``:
+    mcap or sqlite3). The ``recorder`` starts first, the commander only
+    once the recorder holds joint states (DDS loses what is sent before
+    two nodes have discovered each other), and it stops last, once the
+    others have left the graph, so that the bag holds the whole run.
     """
     session = new_session(pathlib.Path(params_file).stem)
     observer.reset(session)
     start = time.monotonic()
-    processes = [
-        NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
-                                             real_time_factor=real_time_factor, rate=rate),
-                    log_dir),
-        NodeProcess('stability_monitor', ros_arguments(params_file, use_sim_time=True,
-                                                       session=session), log_dir),
-    ]
-    finished = False
+    processes, recorder, finished, recording = [], None, False, True
     try:
+        if record is not None:
+            recorder = NodeProcess('recorder', ros_arguments(
+                output=str(record), storage=storage, use_sim_time=True), log_dir)
+            recording = observer.spin_until(lambda: observer.recorder_status is not None,
+                                            timeout, interrupted)
+        if recording:
+            processes += [
+                NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
+                                                     real_time_factor=real_time_factor,
+                                                     rate=rate), log_dir),
+                NodeProcess('stability_monitor', ros_arguments(params_file, use_sim_time=True,
+                                                               session=session), log_dir),
+            ]
         # The commander comes last, once the monitor watches the limp rig: the
         # monitor then sees the step input arrive and times the settling from it.
-        watching = observer.spin_until(lambda: observer.status is not None
-                                       and observer.status['theta'] != 'nan', timeout,
-                                       interrupted)
+        watching = recording and observer.spin_until(
+            lambda: observer.status is not None and observer.status['theta'] != 'nan'
+            and (recorder is None or observer.recorded(topics.JOINT_STATES) > 0),
+            timeout, interrupted)
         if watching:
             processes.append(NodeProcess('commander', ros_arguments(params_file,
                                                                     use_sim_time=True),
@@ -296,13 +318,25 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
                                            interrupted)
     finally:
         exit_codes = [p.stop() for p in processes]
+        if recorder is not None:
+            # What was in flight when the others stopped reaches the recorder
+            # before they have left the graph.
+            observer.spin_until(lambda: observer.remote_publishers() == ['/recorder'],
+                                SETTLE_BEFORE_RECORDER_STOP)
+            processes.append(recorder)
+            exit_codes.append(recorder.stop())
     result = dict(observer.status or {})
     result.update(finished=finished, session=session, wall_time=time.monotonic() - start,
                   sim_time=observer.clock, exit_codes=exit_codes,
                   joint_states_seen=observer.joint_states,
                   ignored_statuses=observer.ignored_statuses,
-                  logs={p.name: str(p.log_path) for p in processes})
+                  logs={p.name: str(p.log_path) for p in processes},
+                  bag=None if record is None else str(record))
     return result
+
+
+# Longest wait (s) for the loop's nodes to leave the graph before the recorder stops.
+SETTLE_BEFORE_RECORDER_STOP = 5.0
 
 
 def run_hardware_path(observer, params_file, can_channel, can_options, timeout=60.0,

@@ -1,0 +1,171 @@
+"""
+The recorder's decisions and its bag: which QoS to ask for, and a rosbag2 writer.
+
+What ``ros2 bag record`` decides, without rclpy, so that it can be tested
+in process:
+
+- which QoS a recorder asks of a topic, given what its publishers offer
+  (:func:`requested_qos`): reliable only if every publisher is reliable,
+  transient local only if every publisher is (so that a latched
+  ``/theta_d`` is received, and a best-effort sensor is not refused);
+- when a subscription made before the publishers appeared must be made
+  again (:func:`refuses`): when some publisher cannot serve it;
+- and :class:`BagWriter`, a rosbag2 bag (mcap or sqlite3, format version
+  9, the one Jazzy writes) of already serialised messages with the Jazzy
+  message definitions, which refuses to overwrite anything.
+
+QoS values are those of :mod:`rosbags.interfaces`, whose enumerations carry
+rmw's numbers, so that the recorded ``offered_qos_profiles`` are what
+``ros2 bag play`` reads back.
+"""
+
+from dataclasses import dataclass
+import datetime
+import enum
+import pathlib
+
+from musculo_ros.core.errors import InvalidParameter
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.interfaces import QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+from rosbags.typesys import get_typestore, Stores
+
+# The rosbag2 bag format version of ROS 2 Jazzy.
+BAG_VERSION = 9
+# How rmw writes an infinite duration (a deadline, lifespan or lease never set).
+INFINITE = QosTime(2147483647, 4294967295)
+_INFINITE_NS = INFINITE.sec * 10**9
+
+
+class Storage(str, enum.Enum):
+    """A rosbag2 storage plugin."""
+
+    MCAP = 'mcap'  # Jazzy's default
+    SQLITE3 = 'sqlite3'
+
+    def __str__(self):
+        return self.value
+
+
+_PLUGINS = {Storage.MCAP: StoragePlugin.MCAP, Storage.SQLITE3: StoragePlugin.SQLITE3}
+
+
+def default_output(now=None):
+    """Return the bag name ``ros2 bag record`` would choose: ``rosbag2_YYYY_MM_DD-HH_MM_SS``."""
+    now = now or datetime.datetime.now()
+    return now.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+def qos_time(nanoseconds):
+    """Return a duration in ns as a rosbag2 QoS time, rmw's infinity where it is one."""
+    if nanoseconds >= _INFINITE_NS:
+        return INFINITE
+    return QosTime(nanoseconds // 10**9, nanoseconds % 10**9)
+
+
+def requested_qos(offers, depth):
+    """
+    Return the QoS to subscribe with to a topic whose publishers offer ``offers``.
+
+    rosbag2's rule: the strongest reliability and durability that every
+    offer can serve. ``offers`` empty (no publisher seen yet) asks for
+    reliable and volatile, which any reliable publisher serves.
+    """
+    reliable = all(offer.reliability == QosReliability.RELIABLE for offer in offers)
+    latched = bool(offers) and all(
+        offer.durability == QosDurability.TRANSIENT_LOCAL for offer in offers)
+    return Qos(QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+               INFINITE, INFINITE, QosLiveliness.AUTOMATIC, INFINITE, False)
+
+
+def refuses(offer, request):
+    """
+    Return whether a publisher offering ``offer`` cannot serve ``request``.
+
+    DDS matches a reliable reader only with reliable writers, and a
+    transient-local reader only with transient-local writers.
+    """
+    return ((request.reliability == QosReliability.RELIABLE
+             and offer.reliability != QosReliability.RELIABLE)
+            or (request.durability == QosDurability.TRANSIENT_LOCAL
+                and offer.durability != QosDurability.TRANSIENT_LOCAL))
+
+
+@dataclass(frozen=True)
+class TopicCount:
+    """How many messages of one topic a bag holds."""
+
+    topic: str
+    message_type: str
+    count: int
+
+
+class BagWriter:
+    """
+    A rosbag2 bag being written: serialised messages with the Jazzy definitions.
+
+    ``path`` must not exist: a bag is never overwritten, nor written into a
+    directory that holds something else (:class:`InvalidParameter` naming
+    ``parameter``). Topics are added once, with the QoS their publishers
+    offered; :meth:`close` finishes the bag (the mcap summary, the sqlite3
+    commit, ``metadata.yaml``) and may be called again.
+    """
+
+    def __init__(self, path, storage=Storage.MCAP, parameter='output'):
+        self.path = pathlib.Path(path)
+        self.storage = Storage(storage)
+        if self.path.exists():
+            raise InvalidParameter(parameter, f'{self.path} exists; a bag is never '
+                                              'overwritten (choose another output)')
+        if not self.path.parent.is_dir():
+            raise InvalidParameter(parameter, f'{self.path.parent} is not a directory')
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._writer = Writer(self.path, version=BAG_VERSION,
+                              storage_plugin=_PLUGINS[self.storage])
+        try:
+            self._writer.open()
+        except (OSError, WriterError) as error:
+            raise InvalidParameter(parameter, f'cannot create the bag {self.path}: '
+                                              f'{error}') from None
+        self._connections = {}
+        self._counts = {}
+        self._types = {}
+        self.closed = False
+
+    def knows(self, message_type):
+        """Return whether the Jazzy typestore defines ``message_type`` (``pkg/msg/Name``)."""
+        return message_type in self._typestore.fielddefs
+
+    def has_topic(self, topic):
+        """Return whether ``topic`` has been added."""
+        return topic in self._connections
+
+    def add_topic(self, topic, message_type, offered_qos=()):
+        """Add ``topic`` of ``message_type``, as offered with ``offered_qos`` by its publishers."""
+        if not self.knows(message_type):
+            raise InvalidParameter('topics', f'{topic}: {message_type} is not a ROS 2 Jazzy '
+                                             'message type this recorder knows')
+        self._connections[topic] = self._writer.add_connection(
+            topic, message_type, typestore=self._typestore,
+            offered_qos_profiles=list(offered_qos))
+        self._counts[topic] = 0
+        self._types[topic] = message_type
+
+    def write(self, topic, timestamp_ns, data):
+        """Write one CDR-serialised message of ``topic``, received at ``timestamp_ns``."""
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+        self._counts[topic] += 1
+
+    def counts(self):
+        """Return a :class:`TopicCount` for every topic added, in the order added."""
+        return [TopicCount(topic, self._types[topic], count)
+                for topic, count in self._counts.items()]
+
+    def close(self):
+        """Finish the bag so that any rosbag2 reader can open it."""
+        if not self.closed:
+            self.closed = True
+            self._writer.close()

@@ -1,0 +1,241 @@
+"""
+``recorder``: the rig's topics into a rosbag2 bag, as ``ros2 bag record`` would.
+
+    ros2 run musculo_ros recorder --ros-args -p output:=run1 -p storage:=mcap
+
+Subscribes raw (already serialised) to each of ``topics`` and writes the
+bytes as they came off the wire, stamped with their receive time on the
+node's clock, into a bag in ``output`` (mcap, Jazzy's default, or sqlite3),
+with the Jazzy message definitions: ``ros2 bag info`` and ``ros2 bag play``
+on a ROS machine take it, and ``analyze_bag`` reads it.
+
+The package's own topics are subscribed at once, with the QoS of the wire
+contract, so that nothing sent after the recorder started is missed; any
+other topic when a publisher of it appears. Every subscription follows
+rosbag2's rule for its publishers' QoS (:mod:`musculo_ros.core.recording`):
+latched ``/theta_d`` is taken transient local, a best-effort publisher is
+served best effort. The QoS each publisher offered goes into the bag.
+
+Its status ``musculo_ros/recorder`` on ``/diagnostics`` (every
+1 / ``diagnostic_rate`` s of wall time) names the bag and counts the messages
+recorded per topic (``messages /joint_states``): that a recording has
+started, and what it holds so far, is visible to the experimenter and to
+a harness that must not begin a run before the recorder hears it.
+
+An existing ``output`` is refused (exit status 2). On SIGINT or SIGTERM
+the recorder first takes what is still queued for it, then closes the bag
+and logs how many messages it holds per topic.
+"""
+
+import importlib
+import sys
+import time
+
+from musculo_ros.core.config import RECORDER_PARAMETERS
+from musculo_ros.core.monitor_rules import Level
+from musculo_ros.core.recording import BagWriter, default_output, qos_time, refuses
+from musculo_ros.core.recording import requested_qos, Storage
+from musculo_ros.nodes import shutdown, topics
+from musculo_ros.nodes.node_support import declare_parameters, run
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+
+# Queue depth of every subscription: a stalled recorder keeps up to this many.
+RECORD_DEPTH = 1000
+# Closing a long bag may take longer than a node's usual grace.
+CLOSE_GRACE = 10.0
+# On a stop: keep taking messages until none came for QUIET_TIME, at most DRAIN_TIME.
+DRAIN_TIME = 1.0
+QUIET_TIME = 0.1
+
+
+def offered_qos(profile):
+    """Return an rclpy QoS profile (of a discovered publisher) as a rosbag2 QoS."""
+    return Qos(QosHistory(int(profile.history)), profile.depth,
+               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
+               qos_time(profile.deadline.nanoseconds), qos_time(profile.lifespan.nanoseconds),
+               QosLiveliness(int(profile.liveliness)),
+               qos_time(profile.liveliness_lease_duration.nanoseconds),
+               profile.avoid_ros_namespace_conventions)
+
+
+def subscription_profile(request):
+    """Return a rosbag2 QoS request as the rclpy profile to subscribe with."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=request.depth,
+                      reliability=ReliabilityPolicy(request.reliability.value),
+                      durability=DurabilityPolicy(request.durability.value))
+
+
+def type_name(message_class):
+    """Return ``pkg/msg/Name`` of a generated rclpy message class."""
+    package, interface = message_class.__module__.split('.')[:2]
+    return f'{package}/{interface}/{message_class.__name__}'
+
+
+def message_class(name):
+    """Return the rclpy message class of ``pkg/msg/Name``, or None if it is not installed."""
+    try:
+        package, interface, message = name.split('/')
+        return getattr(importlib.import_module(f'{package}.{interface}'), message)
+    except (ValueError, ImportError, AttributeError):
+        return None
+
+
+class _Recorded:
+    """One topic being recorded: its type and its current subscription."""
+
+    def __init__(self, message_class_, request):
+        self.message_class = message_class_
+        self.request = request
+        self.subscription = None
+
+
+class Recorder(Node):
+    """Writes what it receives on ``topics`` into a rosbag2 bag."""
+
+    executable = 'recorder'
+
+    def __init__(self, **options):
+        super().__init__('recorder', **options)
+        values = declare_parameters(self, RECORDER_PARAMETERS)
+        self._wanted = [self.resolve_topic_name(topic) for topic in values['topics']]
+        self._recorded = {}
+        self._warned = set()
+        self.received = 0
+        # Last, so that a refused parameter leaves no empty bag behind.
+        self._bag = BagWriter(values['output'] or default_output(), Storage(values['storage']))
+        for topic in self._wanted:
+            known = topics.contract(topic)
+            if known is not None:
+                # Our publishers offer the contract's QoS: ask for what it serves.
+                message_type, qos = known
+                expected = [offered_qos(qos)]
+                self._subscribe(topic, message_type, requested_qos(expected, RECORD_DEPTH))
+        self._diagnostics = topics.publisher(self, topics.DIAGNOSTICS)
+        # Wall time: on use_sim_time the graph must be searched before /clock runs.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(values['discovery_period'], self._discover, clock=steady)
+        self.create_timer(1.0 / values['diagnostic_rate'], self._publish_status,
+                          clock=steady)
+        self.get_logger().info(f'recording {", ".join(self._wanted)} into {self._bag.path} '
+                               f'({self._bag.storage})')
+
+    def _subscribe(self, topic, message_class_, request):
+        recorded = self._recorded.get(topic)
+        if recorded is not None:
+            self.destroy_subscription(recorded.subscription)
+        recorded = self._recorded[topic] = _Recorded(message_class_, request)
+        recorded.subscription = self.create_subscription(
+            message_class_, topic, lambda data: self._on_message(topic, data),
+            subscription_profile(request), raw=True)
+
+    def _discover(self):
+        for topic in self._wanted:
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            offers = [offered_qos(info.qos_profile) for info in publishers]
+            recorded = self._recorded.get(topic)
+            if recorded is None:
+                self._start_recording(topic, publishers, offers)
+            elif any(refuses(offer, recorded.request) for offer in offers):
+                request = requested_qos(offers, RECORD_DEPTH)
+                self.get_logger().warning(
+                    f'{topic}: a publisher offers {_describe(offers)}; subscribing again '
+                    f'{_describe([request])}')
+                self._subscribe(topic, recorded.message_class, request)
+
+    def _start_recording(self, topic, publishers, offers):
+        name = publishers[0].topic_type
+        found = message_class(name)
+        if found is None or not self._bag.knows(name):
+            self._warn_once(topic, f'{topic}: cannot record {name}: not a message type of '
+                                   'ROS 2 Jazzy installed here')
+            return
+        self._subscribe(topic, found, requested_qos(offers, RECORD_DEPTH))
+
+    def _on_message(self, topic, data):
+        self._record(topic, data)
+        # Take what else is queued now: the executor spends ~30 times longer
+        # per message (a wait set each) than writing it does, and a recorder
+        # at 1 kHz would fall behind on a loaded machine and lose messages.
+        subscription = self._recorded[topic].subscription
+        for _ in range(RECORD_DEPTH):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                break
+            self._record(topic, taken[0])
+
+    def _record(self, topic, data):
+        stamp = self.get_clock().now().nanoseconds
+        if not self._bag.has_topic(topic):
+            # The offers as they stand when the first message comes are what
+            # `ros2 bag play` will offer again.
+            offers = [offered_qos(info.qos_profile)
+                      for info in self.get_publishers_info_by_topic(topic)]
+            self._bag.add_topic(topic, type_name(self._recorded[topic].message_class), offers)
+        self._bag.write(topic, stamp, data)
+        self.received += 1
+
+    def _publish_status(self):
+        values = {'output': str(self._bag.path), 'storage': str(self._bag.storage)}
+        counts = {item.topic: item.count for item in self._bag.counts()}
+        values.update({f'messages {topic}': str(counts.get(topic, 0)) for topic in self._wanted})
+        total = sum(counts.values())
+        self._diagnostics.publish(topics.diagnostics_message(
+            self.get_clock().now().to_msg(), Level.OK,
+            f'recording: {total} messages into {self._bag.path}', values,
+            name=topics.RECORDER_STATUS_NAME))
+
+    def _warn_once(self, key, text):
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def drain(self, executor):
+        """Take the messages still queued for this node: a stop loses nothing received."""
+        quiet_since = started = time.monotonic()
+        count = self.received
+        while time.monotonic() - started < DRAIN_TIME:
+            executor.spin_once(timeout_sec=QUIET_TIME / 4)
+            now = time.monotonic()
+            if self.received != count:
+                count, quiet_since = self.received, now
+            elif now - quiet_since >= QUIET_TIME:
+                break
+
+    def close(self):
+        """Close the bag and log what it holds; return the per-topic counts."""
+        if self._bag.closed:
+            return self._bag.counts()
+        self._bag.close()
+        counts = self._bag.counts()
+        total = sum(item.count for item in counts)
+        per_topic = ', '.join(f'{item.topic} {item.count}' for item in counts) or 'nothing'
+        silent = [topic for topic in self._wanted if not self._bag.has_topic(topic)]
+        none = f'; none on {", ".join(silent)}' if silent else ''
+        self.get_logger().info(f'recorded {total} messages into {self._bag.path}: '
+                               f'{per_topic}{none}')
+        return counts
+
+    def destroy_node(self):
+        """Close the bag, then leave the graph."""
+        self.close()
+        super().destroy_node()
+
+
+def _describe(qos_list):
+    return ' and '.join(f'{qos.reliability.name.lower()} {qos.durability.name.lower()}'
+                        for qos in qos_list)
+
+
+def main(args=None):
+    shutdown.GRACE = CLOSE_GRACE
+    return run(Recorder, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""The recorder's decisions and its bag writer, without ROS: QoS rules, bags read back."""
+
+import datetime
+
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.recording import BagWriter, default_output, INFINITE, qos_time, refuses
+from musculo_ros.core.recording import requested_qos, Storage
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.typesys import get_typestore, Stores
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _offer(reliability, durability):
+    return Qos(QosHistory.KEEP_LAST, 10, reliability, durability, INFINITE, INFINITE,
+               QosLiveliness.AUTOMATIC, INFINITE, False)
+
+
+RELIABLE_VOLATILE = _offer(QosReliability.RELIABLE, QosDurability.VOLATILE)
+RELIABLE_LATCHED = _offer(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)
+BEST_EFFORT = _offer(QosReliability.BEST_EFFORT, QosDurability.VOLATILE)
+
+
+@pytest.mark.parametrize('offers,reliability,durability', [
+    ([RELIABLE_VOLATILE], QosReliability.RELIABLE, QosDurability.VOLATILE),
+    ([RELIABLE_LATCHED], QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL),
+    ([RELIABLE_LATCHED, RELIABLE_VOLATILE], QosReliability.RELIABLE, QosDurability.VOLATILE),
+    ([BEST_EFFORT, RELIABLE_LATCHED], QosReliability.BEST_EFFORT, QosDurability.VOLATILE),
+    ([], QosReliability.RELIABLE, QosDurability.VOLATILE),
+])
+def test_the_request_is_the_strongest_every_publisher_serves(offers, reliability, durability):
+    request = requested_qos(offers, 1000)
+    assert (request.reliability, request.durability, request.depth) == (
+        reliability, durability, 1000)
+    assert not any(refuses(offer, request) for offer in offers)
+
+
+def test_a_publisher_refuses_what_it_cannot_serve():
+    latched_request = requested_qos([RELIABLE_LATCHED], 10)
+    assert refuses(RELIABLE_VOLATILE, latched_request)
+    assert refuses(BEST_EFFORT, requested_qos([RELIABLE_VOLATILE], 10))
+    assert not refuses(RELIABLE_LATCHED, requested_qos([RELIABLE_VOLATILE], 10))
+    assert not refuses(RELIABLE_VOLATILE, requested_qos([BEST_EFFORT], 10))
+
+
+def test_durations_convert_with_rmw_infinity():
+    assert qos_time(1_500_000_000) == (1, 500_000_000)
+    assert qos_time(0) == (0, 0)
+    assert qos_time(2**63 - 1) == INFINITE
+
+
+def test_the_default_name_is_that_of_ros2_bag_record():
+    when = datetime.datetime(2026, 12, 13, 17, 4, 5)
+    assert default_output(when) == 'rosbag2_2026_12_13-17_04_05'
+
+
+def _joint_state(stamp_ns, theta):
+    seconds, nanoseconds = divmod(stamp_ns, 10**9)
+    header = TYPESTORE.types['std_msgs/msg/Header'](
+        stamp=TYPESTORE.types['builtin_interfaces/msg/Time'](sec=seconds, nanosec=nanoseconds),
+        frame_id='')
+    message = TYPESTORE.types['sensor_msgs/msg/JointState'](
+        header=header, name=['joint1'], position=np.array([theta]),
+        velocity=np.array([0.0]), effort=np.array([], dtype=np.float64))
+    return TYPESTORE.serialize_cdr(message, 'sensor_msgs/msg/JointState')
+
+
+@pytest.mark.parametrize('storage', list(Storage))
+def test_a_bag_reads_back_with_the_jazzy_types_and_the_offered_qos(tmp_path, storage):
+    path = tmp_path / 'bag'
+    bag = BagWriter(path, storage)
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [RELIABLE_VOLATILE])
+    bag.add_topic('/theta_d', 'std_msgs/msg/Float64', [RELIABLE_LATCHED])
+    written = [(1_000_000_000 + k * 1_000_000, _joint_state(k * 1_000_000, 0.01 * k))
+               for k in range(50)]
+    for stamp, data in written:
+        bag.write('/joint_states', stamp, data)
+    latched = TYPESTORE.serialize_cdr(TYPESTORE.types['std_msgs/msg/Float64'](data=0.2618),
+                                      'std_msgs/msg/Float64')
+    bag.write('/theta_d', 999_000_000, latched)
+    bag.close()
+    bag.close()  # a second close does nothing
+    assert [(c.topic, c.count) for c in bag.counts()] == [('/joint_states', 50), ('/theta_d', 1)]
+
+    with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        connections = {c.topic: c for c in reader.connections}
+        assert connections['/joint_states'].msgtype == 'sensor_msgs/msg/JointState'
+        assert connections['/theta_d'].ext.offered_qos_profiles == [RELIABLE_LATCHED]
+        assert 'float64[] position' in connections['/joint_states'].msgdef.data
+        read = [(stamp, bytes(raw)) for connection, stamp, raw
+                in reader.messages([connections['/joint_states']])]
+        assert read == [(stamp, bytes(data)) for stamp, data in written]
+        theta = [reader.deserialize(raw, c.msgtype).position[0]
+                 for c, _, raw in reader.messages([connections['/joint_states']])]
+        assert np.allclose(theta, 0.01 * np.arange(50))
+    assert (path / 'metadata.yaml').is_file()
+
+
+def test_an_existing_output_is_never_overwritten(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    (tmp_path / 'bag' / 'notes.txt').write_text('keep me')
+    with pytest.raises(InvalidParameter, match=r'^output: .*bag exists; a bag is never '
+                                               r'overwritten'):
+        BagWriter(tmp_path / 'bag')
+    assert (tmp_path / 'bag' / 'notes.txt').read_text() == 'keep me'
+    with pytest.raises(InvalidParameter, match='is not a directory'):
+        BagWriter(tmp_path / 'missing' / 'bag')
+
+
+def test_an_unknown_message_type_is_refused_naming_the_topic(tmp_path):
+    bag = BagWriter(tmp_path / 'bag', Storage.SQLITE3)
+    with pytest.raises(InvalidParameter, match='/odd: my_msgs/msg/Odd is not a ROS 2 Jazzy'):
+        bag.add_topic('/odd', 'my_msgs/msg/Odd')
+    bag.close()
