@@ -1,4 +1,4 @@
-"""The rig drawn in the plane: its segments are the model's q_ij, its links turn as the paper says."""
+"""The rig in the plane: its segments are the model's q_ij, its links turn as the paper says."""
 
 import math
 

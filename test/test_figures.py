@@ -1,0 +1,176 @@
+"""The paper's figures: valid PNGs of the stated size, no pyplot, the paper's cases and the CLI."""
+
+import json
+import math
+import struct
+import subprocess
+import sys
+
+from conftest import REPO
+import matplotlib
+import matplotlib.image
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.stability import equilibria, resolve_theta0, theorem_interval
+from musculo_ros.tools import figures
+import numpy as np
+import pytest
+
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def png_size(path):
+    """Return (width, height) from the IHDR chunk, which must come first."""
+    with open(path, 'rb') as stream:
+        head = stream.read(24)
+    assert head[:8] == PNG_SIGNATURE, f'{path} is not a PNG'
+    length, kind = struct.unpack('>I4s', head[8:16])
+    assert kind == b'IHDR' and length == 13
+    return struct.unpack('>II', head[16:24])
+
+
+def assert_drawn_png(path, size):
+    assert png_size(path) == size
+    pixels = matplotlib.image.imread(path)
+    assert pixels.shape[:2] == (size[1], size[0])
+    assert pixels[..., :3].std() > 0.05  # not a blank canvas
+
+
+def _case(paper_config, name):
+    config = paper_config(name)
+    tensions = commanded_tensions(config.geometry, config.theta_d,
+                                  config.control.muscle1_tension, config.control.max_tension)
+    return config, tensions
+
+
+def test_the_stated_sizes_are_a_column_at_300_dpi():
+    assert figures.DPI == 300
+    assert figures.PLOT_SIZE_PX == (1050, 900)
+    assert figures.RIG_SIZE_PX == (1050, 1050)
+    assert figures.FONT_SIZE_PT >= 8
+
+
+@pytest.mark.parametrize('name', ['paper_rig_unstable'])  # all three kinds of equilibria
+def test_potential_figure_is_a_png_of_the_plot_size(paper_config, tmp_path, name):
+    config, tensions = _case(paper_config, name)
+    dynamics = config.dynamics
+    found = equilibria(config.geometry, tensions, dynamics.theta_min, dynamics.theta_max,
+                       dynamics.penalty_epsilon)
+    interval = theorem_interval(config.geometry, resolve_theta0(config.geometry))
+    path = figures.potential_figure(tmp_path / 'p.png', config.geometry, tensions,
+                                    config.theta_d, dynamics.theta_min, dynamics.theta_max,
+                                    found, interval, title='P')
+    assert path == str(tmp_path / 'p.png')
+    assert_drawn_png(path, figures.PLOT_SIZE_PX)
+
+
+def test_motion_figure_is_a_png_of_the_plot_size(tmp_path):
+    t = np.linspace(0.0, 5.0, 501)
+    theta = 0.26 - 0.09 * np.exp(-t)
+    path = figures.motion_figure(str(tmp_path / 'm.png'), t, theta, 0.26, -0.02, 0.7,
+                                 model_t=t, model_theta=theta + 1e-3, title='motion')
+    assert_drawn_png(path, figures.PLOT_SIZE_PX)
+
+
+@pytest.mark.parametrize('name', ['paper_rig_unstable'])  # theta(0) < 0 < theta_d
+def test_rig_figure_is_a_png_of_the_rig_size(paper_config, tmp_path, name):
+    config = paper_config(name)
+    path = figures.rig_figure(tmp_path / 'r.png', config.geometry, config.theta_d,
+                              config.theta0, link_length=0.11)
+    assert_drawn_png(path, figures.RIG_SIZE_PX)
+
+
+def test_bad_input_names_the_parameter(paper_config, tmp_path):
+    config, tensions = _case(paper_config, 'paper_sim_stable')
+    t = np.linspace(0.0, 1.0, 11)
+    cases = [
+        ('path', lambda: figures.motion_figure(tmp_path / 'm.jpg', t, t, 0.2, 0.0, 1.0)),
+        ('theta_max', lambda: figures.motion_figure(tmp_path / 'm.png', t, t, 0.2, 1.0, 0.0)),
+        ('theta', lambda: figures.motion_figure(tmp_path / 'm.png', t, t[:5], 0.2, 0.0, 1.0)),
+        ('model_theta', lambda: figures.motion_figure(tmp_path / 'm.png', t, t, 0.2, 0.0, 1.0,
+                                                      model_t=t)),
+        ('theta_max', lambda: figures.potential_figure(
+            tmp_path / 'p.png', config.geometry, tensions, 0.2, 0.5, math.nan, [], None)),
+        ('link_length', lambda: figures.rig_figure(tmp_path / 'r.png', config.geometry, 0.2,
+                                                   0.1, link_length=-1.0)),
+        ('t_end', lambda: figures.simulate_motion(config, tensions, 0.0, 1e-3)),
+    ]
+    for parameter, call in cases:
+        with pytest.raises(InvalidParameter) as error:
+            call()
+        assert error.value.parameter == parameter
+    assert not list(tmp_path.iterdir())
+
+
+NO_PYPLOT = """
+import json, sys
+import matplotlib
+# Reading rcParams['backend'] would itself resolve the backend through pyplot.
+before = {k: matplotlib.rcParams[k] for k in matplotlib.rcParams if k != 'backend'}
+from musculo_ros.tools import figures
+import numpy as np
+t = np.linspace(0.0, 1.0, 11)
+figures.motion_figure(sys.argv[1], t, t, 0.5, 0.0, 1.0)
+pyplot = 'matplotlib.pyplot' in sys.modules
+after = {k: matplotlib.rcParams[k] for k in matplotlib.rcParams if k != 'backend'}
+print(json.dumps({'pyplot': pyplot,
+                  'changed': sorted(k for k in before if before[k] != after[k]),
+                  'file': figures.__file__}))
+"""
+
+
+def test_drawing_loads_no_pyplot_and_leaves_the_style_alone(tmp_path):
+    done = subprocess.run([sys.executable, '-c', NO_PYPLOT, str(tmp_path / 'm.png')],
+                          capture_output=True, text=True, timeout=120, cwd='/')
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result['pyplot'] is False
+    assert result['changed'] == []
+    assert png_size(tmp_path / 'm.png') == figures.PLOT_SIZE_PX
+
+
+def test_simulated_motion_starts_at_theta0_on_the_requested_grid(paper_config):
+    config, tensions = _case(paper_config, 'paper_sim_stable')
+    t, theta = figures.simulate_motion(config, tensions, 0.5, 1e-2)
+    np.testing.assert_allclose(t, np.linspace(0.0, 0.5, 51))
+    assert theta[0] == config.theta0
+    # v(theta_d) pulls towards theta_d from theta(0) = pi/18 < theta_d.
+    assert np.all(np.diff(theta) > 0.0)
+
+
+@pytest.mark.parametrize('name, ends_at', [('paper_sim_stable', 'theta_d'),
+                                           ('paper_sim_unstable', 'theta_min')])
+def test_the_cli_draws_a_paper_case_as_the_paper_describes_it(
+        paper_config, tmp_path, capsys, name, ends_at):
+    # fig:sim1 converges to theta_d = pi/12; fig:sim2 runs to the lower limit.
+    out = tmp_path / 'figures'
+    status = figures.main(['--params-file', str(REPO / 'config' / f'{name}.yaml'),
+                           '--out', str(out), '--json'])
+    assert status == 0
+    document = json.loads(capsys.readouterr().out)
+    assert set(document['figures']) == {'potential', 'motion', 'rig'}
+    for kind, path in document['figures'].items():
+        assert path == str(out / f'{name}_{kind}.png')
+        size = figures.RIG_SIZE_PX if kind == 'rig' else figures.PLOT_SIZE_PX
+        assert png_size(path) == size
+    config = paper_config(name)
+    if ends_at == 'theta_d':
+        assert abs(document['theta_end'] - math.pi / 12) < 1e-4
+    else:
+        # Resting on the penalty of eq:peq, just past theta_min.
+        assert abs(document['theta_end'] - config.dynamics.theta_min) < 1e-4
+        assert document['theta_end'] < config.dynamics.theta_min
+
+
+def test_the_cli_rejects_bad_input_with_one_line(tmp_path, capsys):
+    assert figures.main(['--params-file', str(tmp_path / 'missing.yaml')]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith('figures: error: params_file:') and error.count('\n') == 1
+    assert figures.main(['--params-file', str(REPO / 'config' / 'paper_sim_stable.yaml'),
+                         '--t-end', '-1']) == 2
+    assert '--t-end' in capsys.readouterr().err
+    occupied = tmp_path / 'a_file'
+    occupied.write_text('')
+    assert figures.main(['--params-file', str(REPO / 'config' / 'paper_sim_stable.yaml'),
+                         '--out', str(occupied)]) == 2
+    assert capsys.readouterr().err.startswith('figures: error: out_dir:')
