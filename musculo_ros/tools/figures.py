@@ -140,7 +140,7 @@ def potential_figure(path, geometry, tensions, theta_d, theta_min, theta_max, eq
         curve, = axes.plot(theta, 1e3 * potential(geometry, theta, theta_d, tensions),
                            color='black', label=r'$P(\theta)$')
         handles.insert(0, curve)
-        handles.insert(1, axes.axvline(theta_d, color=_TARGET_COLOUR, ls='--',
+        handles.insert(1, axes.axvline(theta_d, color=_TARGET_COLOUR, ls='--', zorder=1.5,
                                        label=r'$\theta_d$'))
         handles.extend(_mark_equilibria(axes, geometry, theta_d, tensions, equilibria,
                                         low, high))
@@ -210,7 +210,7 @@ def motion_figure(path, t, theta, theta_d, theta_min, theta_max, model_t=None,
         if model_t is not None:
             handles.append(axes.plot(model_t, model_theta, color='#e07b00', ls=':', lw=1.4,
                                      label='model')[0])
-        handles.append(axes.axhline(theta_d, color=_TARGET_COLOUR, ls='--',
+        handles.append(axes.axhline(theta_d, color=_TARGET_COLOUR, ls='--', zorder=1.5,
                                     label=r'$\theta_d$'))
         handles.append(Patch(color=_LIMIT_SHADE, label='outside joint range'))
         axes.set_ylim(low, high)
