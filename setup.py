@@ -31,6 +31,7 @@ setup(
             'encoder_driver = musculo_ros.nodes.entry_points:encoder_driver',
             'sim_rig = musculo_ros.nodes.entry_points:sim_rig',
             'stability_monitor = musculo_ros.nodes.entry_points:stability_monitor',
+            'stability_map = musculo_ros.nodes.entry_points:stability_map',
             'stability_report = musculo_ros.nodes.entry_points:stability_report',
         ],
     },

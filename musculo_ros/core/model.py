@@ -16,6 +16,8 @@ from musculo_ros.core.errors import InvalidParameter
 import numpy as np
 
 SEGMENTS = ((1, 1), (1, 2), (2, 1), (2, 2))
+# The fields of RigGeometry that are signed offsets; every other one is a length > 0.
+SIGNED_FIELDS = ('b1', 'b2')
 
 # Relative gap below which sqrt(a^2 + c^2) and |b| count as equal (eq:assum1):
 # closer than this the segment length passes through zero and f'' blows up.
@@ -55,7 +57,7 @@ class RigGeometry:
                     f'must be a number in metres, got {value!r}')
             if not math.isfinite(value):
                 raise InvalidParameter(f'geometry.{field.name}', f'must be finite, got {value}')
-            if field.name not in ('b1', 'b2') and value <= 0.0:
+            if field.name not in SIGNED_FIELDS and value <= 0.0:
                 raise InvalidParameter(
                     f'geometry.{field.name}', f'must be a positive length in metres, got {value}')
         # eq:assum2: a_1j > 0 and a_2j < 0; with r_i > 0 it comes down to L0 - b_i > 0.
@@ -201,18 +203,33 @@ def commanded_tensions(geometry, theta_d, muscle1_tension, max_tension):
     ``max_tension``.
     """
     forces = internal_force(geometry, float(theta_d), muscle1_tension)
-    if not np.all(np.isfinite(forces)) or np.any(forces <= 0.0):
+    if not tensions_positive(forces):
         raise InvalidParameter(
             'theta_d',
             f'v({theta_d:.6g}) = ({forces[0]:.4g}, {forces[1]:.4g}) N has a tension <= 0: '
             'the muscles cannot push (theta_d outside the positive-tension set, '
             'of which Theta_0 of prop:ifp is the guaranteed part)')
-    if np.any(forces > max_tension):
+    if not tensions_within(forces, max_tension):
         raise InvalidParameter(
             'theta_d',
             f'v({theta_d:.6g}) = ({forces[0]:.4g}, {forces[1]:.4g}) N exceeds '
             f'control.max_tension = {max_tension:.4g} N')
     return forces
+
+
+def tensions_positive(tensions):
+    """
+    Return where both tensions (..., 2) are finite and positive: the muscles cannot push.
+
+    The first check of :func:`commanded_tensions`, vectorised; shape (...).
+    """
+    tensions = np.asarray(tensions, dtype=float)
+    return np.all(np.isfinite(tensions) & (tensions > 0.0), axis=-1)
+
+
+def tensions_within(tensions, max_tension):
+    """Return where neither tension (..., 2) exceeds ``max_tension`` (N), shape (...)."""
+    return np.all(np.asarray(tensions, dtype=float) <= max_tension, axis=-1)
 
 
 # Standard gravity (m/s^2): the weights that make the rig's tensions.

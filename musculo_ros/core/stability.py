@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import math
 
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.model import internal_force, potential, potential_slope, SEGMENTS, stiffness
+from musculo_ros.core.model import (internal_force, potential, potential_slope, SEGMENTS,
+                                    stiffness, tensions_positive)
 import numpy as np
 from scipy.optimize import brentq
 
@@ -117,6 +118,24 @@ def theorem_interval(geometry, theta0):
     return intersect(pieces)
 
 
+def theorem_holds(geometry, theta_d, interval):
+    """
+    Return the verdict of thm:sc, vectorised over ``theta_d``: booleans of its shape.
+
+    True where theta_d lies in ``interval`` (:func:`theorem_interval`,
+    None for empty) and, checked directly there, every f''(theta_d; i, j)
+    > 0, dq2/dtheta > 0 and dq1/dtheta < 0 (prop:ifp's positive tensions).
+    """
+    theta_d = np.asarray(theta_d, dtype=float)
+    if interval is None:
+        return np.zeros(theta_d.shape, dtype=bool)
+    _, slopes, curvatures = geometry.segment_length_derivatives(theta_d)
+    dq1 = slopes[..., 0] + slopes[..., 1]
+    dq2 = slopes[..., 2] + slopes[..., 3]
+    return ((interval[0] < theta_d) & (theta_d < interval[1])
+            & np.all(curvatures > 0.0, axis=-1) & (dq2 > 0.0) & (dq1 < 0.0))
+
+
 @dataclass
 class TheoremCheck:
     """Every condition of thm:sc at one theta_d, with pass/fail."""
@@ -166,13 +185,10 @@ def check_theorem(geometry, theta_d, theta0=None):
     theta_0_interval = positive_tension_interval(geometry, theta0)
     lemma_intervals = [lemma_interval(geometry, k, theta0) for k in range(len(SEGMENTS))]
     in_interval = [_inside(theta_d, iv) for iv in lemma_intervals]
-    _, slopes, curvatures = geometry.segment_length_derivatives(theta_d)
-    dq1 = slopes[0] + slopes[1]
-    dq2 = slopes[2] + slopes[3]
+    curvatures = geometry.segment_length_derivatives(theta_d)[2]
     counterexamples = [f'{i}{j}' for (i, j), inside, curvature
                        in zip(SEGMENTS, in_interval, curvatures) if inside and curvature <= 0.0]
     interval = intersect([theta_0_interval] + lemma_intervals)
-    directly_true = bool(np.all(curvatures > 0.0)) and dq2 > 0.0 and dq1 < 0.0
     return TheoremCheck(
         theta_d=float(theta_d), theta0=theta0, theta0_bound=theta0_bound(geometry),
         positive_tension_interval=theta_0_interval,
@@ -180,7 +196,7 @@ def check_theorem(geometry, theta_d, theta0=None):
         lemma_intervals=lemma_intervals, lemma_holds=in_interval, interval=interval,
         curvature_at_target=[float(x) for x in curvatures],
         lemma_counterexamples=counterexamples,
-        holds=bool(_inside(theta_d, interval) and directly_true))
+        holds=bool(theorem_holds(geometry, theta_d, interval)))
 
 
 # --------------------------------------------------------------------------
@@ -334,6 +350,20 @@ def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
     return (lo, hi), (min(heights) if heights else math.inf)
 
 
+def exact_criterion(geometry, theta_d, muscle1_tension):
+    """
+    Evaluate the exact criterion at ``theta_d`` under its own v(theta_d), vectorised.
+
+    Returns ``(tensions, positive, curvature)``: v(theta_d) (..., 2) in N,
+    whether both tensions are positive, and P''(theta_d) in N m/rad. The
+    criterion holds where ``positive & (curvature > 0)``.
+    """
+    with np.errstate(divide='ignore', invalid='ignore'):
+        forces = internal_force(geometry, theta_d, muscle1_tension)
+        curvature = stiffness(geometry, theta_d, forces)
+    return forces, tensions_positive(forces), curvature
+
+
 def exact_stable_set(geometry, muscle1_tension, theta_min, theta_max):
     """
     Return the theta_d in the joint range where v(theta_d) > 0 and P''(theta_d) > 0.
@@ -342,10 +372,7 @@ def exact_stable_set(geometry, muscle1_tension, theta_min, theta_max):
     bisection on the predicate to 1e-12 rad.
     """
     def predicate(theta):
-        forces = internal_force(geometry, theta, muscle1_tension)
-        positive = np.all(forces > 0.0, axis=-1)
-        with np.errstate(invalid='ignore'):
-            curvature = stiffness(geometry, theta, forces)
+        _, positive, curvature = exact_criterion(geometry, theta, muscle1_tension)
         return positive & (curvature > 0.0)
 
     grid = np.linspace(theta_min, theta_max, _GRID_POINTS)

@@ -34,6 +34,11 @@ def closed_loop_demo():
     return _run_tool('musculo_ros.tools.closed_loop_demo')
 
 
+def stability_map():
+    """``ros2 run musculo_ros stability_map``."""
+    return _run_tool('musculo_ros.tools.stability_map')
+
+
 def stability_report():
     """``ros2 run musculo_ros stability_report``."""
     return _run_tool('musculo_ros.tools.stability_report')
