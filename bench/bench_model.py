@@ -18,6 +18,7 @@ import time
 from machine import (load_average, machine, machine_info, other_cpu_seconds,
                      process_cpu_seconds, utc_now)
 from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.design_map import design_map, joint_range_angles
 from musculo_ros.core.model import internal_force, stiffness
 from musculo_ros.core.stability import analyse
 from musculo_ros.tools.closed_loop import executable_path
@@ -27,6 +28,7 @@ from results import DEFAULT_PATH, write_section
 REPEATS = 5  # best of, for every figure but analyse()
 ANALYSE_REPEATS = 20
 ANGLES = 1_000_000
+MAP_GRID = (400, 400)  # stability_map's default: theta_d by swept values
 
 
 def best_of(repeats, function):
@@ -49,7 +51,8 @@ def main(argv=None):
                'load_average_at_start': load_average(),
                'settings': {'repeats': REPEATS, 'analyse_repeats': ANALYSE_REPEATS,
                             'angles': ANGLES, 'case': 'the parameter defaults',
-                            'stability_report_params_file': 'config/paper_rig_stable.yaml'}}
+                            'stability_report_params_file': 'config/paper_rig_stable.yaml',
+                            'design_map': 'd1,d2 over [0.005, 0.4] m', 'map_grid': MAP_GRID}}
     wall, snapshot = time.monotonic(), process_cpu_seconds()
     config = config_from_parameters({})
     theta = np.linspace(-np.pi / 4, np.pi, ANGLES)
@@ -58,6 +61,10 @@ def main(argv=None):
     curvature = best_of(REPEATS, lambda: stiffness(config.geometry, theta, forces))
     both = best_of(REPEATS, lambda: config.geometry.segment_length_derivatives(theta))
     analysis = best_of(ANALYSE_REPEATS, lambda: analyse(config))
+    map_values = np.linspace(0.005, 0.4, MAP_GRID[1])
+    map_angles = joint_range_angles(config.dynamics, MAP_GRID[0])
+    stability_map = best_of(REPEATS, lambda: design_map(config, ('d1', 'd2'), map_values,
+                                                        map_angles))
     params = os.path.join(os.path.dirname(__file__), '..', 'config', 'paper_rig_stable.yaml')
     report = best_of(REPEATS, lambda: subprocess.run(
         [executable_path('stability_report'), '--params-file', params, '--json'],
@@ -70,12 +77,14 @@ def main(argv=None):
     print(f'q, dq, d2q (4 segments) on 10^6     {both * 1e3:8.1f} ms')
     print(f'analyse() one case, with stable set {analysis * 1e3:8.1f} ms')
     print(f'stability_report process, end to end {report * 1e3:7.1f} ms')
+    print(f'design_map() 400 x 400 (d1,d2)      {stability_map * 1e3:8.1f} ms')
     section.update({
         'jacobian_1e6_ms': jac * 1e3,
         'stiffness_1e6_ms': curvature * 1e3,
         'segment_length_derivatives_1e6_ms': both * 1e3,
         'analyse_one_case_ms': analysis * 1e3,
         'stability_report_process_ms': report * 1e3,
+        'design_map_400x400_ms': stability_map * 1e3,
         # CPU time of the other processes meanwhile: was the machine quiet?
         'cpu_others_percent_of_core': 100 * others / wall,
     })

@@ -104,7 +104,9 @@ def model_table(section):
         f'{number(section["analyse_one_case_ms"], 2)} ms |',
         f'| `stability_report` process, start-up included | '
         f'{number(section["stability_report_process_ms"] * 1e-3, 2)} s |',
-    ]
+    ] + ([f"| `design_map()`, 400 x 400 cells (`stability_map`'s default) | "
+          f'{number(section["design_map_400x400_ms"])} ms |']
+         if 'design_map_400x400_ms' in section else [])
 
 
 def sim_rig_table(section):
