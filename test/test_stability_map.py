@@ -63,7 +63,7 @@ def test_text_output_names_the_sweep_and_the_regions(config_dir):
     (['--sweep', 'l1', '-0.1', '0.2'], '--sweep: l1 is a length: LO must be positive'),
     (['--sweep', 'd1', 'x', '0.2'], '--sweep: LO and HI must be numbers in m'),
     (['--sweep', 'd1', '0.1', '0.2', '--grid', '1', '10'],
-     '--grid: N and M must lie in [2, 4000]'),
+     '--grid: N and M must lie in [2, 2000]'),
     (['--sweep', 'd1', '0.1', '0.2', '--out', 'map.jpg'], '--out: must name a .png file'),
 ])
 def test_bad_input_is_one_line_and_exit_2(config_dir, capsys, arguments, message):

@@ -42,6 +42,8 @@ _SYMBOLS = {'L0': 'L_0', 'l1': r'\ell_1', 'l2': r'\ell_2'}
 # Column width of a two-column paper, in inches, and the resolution of the PNG.
 FIGURE_SIZE = (3.5, 3.9)
 FIGURE_DPI = 300
+# The map keeps about a dozen N x M arrays: 2000 x 2000 took 8 s and 0.8 GB with the figure.
+MAX_GRID = 2000
 
 
 def build_parser():
@@ -76,8 +78,8 @@ def _parse_sweep(sweep):
 
 
 def _check(args):
-    if min(args.grid) < 2 or max(args.grid) > 4000:
-        raise InvalidParameter('--grid', f'N and M must lie in [2, 4000], got {args.grid}')
+    if min(args.grid) < 2 or max(args.grid) > MAX_GRID:
+        raise InvalidParameter('--grid', f'N and M must lie in [2, {MAX_GRID}], got {args.grid}')
     if args.out is not None and not args.out.endswith('.png'):
         raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
 
