@@ -32,6 +32,7 @@ setup(
             'recorder = musculo_ros.nodes.entry_points:recorder',
             'sim_rig = musculo_ros.nodes.entry_points:sim_rig',
             'stability_monitor = musculo_ros.nodes.entry_points:stability_monitor',
+            'stability_map = musculo_ros.nodes.entry_points:stability_map',
             'stability_report = musculo_ros.nodes.entry_points:stability_report',
         ],
     },
