@@ -2,14 +2,16 @@
 Launch the real rig: encoder_driver, commander and stability_monitor.
 
     ros2 launch musculo_ros rig.launch.py [params_file:=<rig file>]
-        [encoder_params:=<encoder file>] [theta_d:=0.2618]
+        [encoder_params:=<encoder file>] [theta_d:=0.2618] [record:=true [bag:=run1]]
 
 ``params_file`` is the rig's geometry and dynamics (default: the
 experiment's stable arrangement); ``encoder_params`` the bus and encoder
 (default: ``config/encoder_cia406.yaml``; ``config/encoder_dbc.yaml`` for
 an encoder behind a microcontroller). The tensions are weights: the
 commander logs and publishes the mass to hang on each line, and the
-monitor times the run from the release of the held link.
+monitor times the run from the release of the held link. With ``record``
+the ``recorder`` writes every run into the rosbag2 bag ``bag`` (default
+``rosbag2_<date>-<time>``), for ``analyze_bag``.
 """
 
 import os
@@ -17,6 +19,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -40,6 +43,13 @@ def generate_launch_description():
         DeclareLaunchArgument('dbc_file',
                               default_value=os.path.join(config, 'joint_encoder.dbc'),
                               description='DBC file of the dbc protocol'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='record the runs with the recorder'),
+        DeclareLaunchArgument('bag', default_value='',
+                              description='directory of the bag (empty: rosbag2_<date>-<time>)'),
+        Node(package='musculo_ros', executable='recorder', name='recorder', output='screen',
+             condition=IfCondition(LaunchConfiguration('record')),
+             parameters=[{'output': LaunchConfiguration('bag')}]),
         # A managed node: with autostart it configures and activates itself.
         LifecycleNode(package='musculo_ros', executable='encoder_driver', name='encoder_driver',
                       namespace='', output='screen',

@@ -2,9 +2,13 @@
 Launch the simulated rig in closed loop: sim_rig, commander, stability_monitor.
 
     ros2 launch musculo_ros sim.launch.py params_file:=<file> theta_d:=0.2618 use_sim_time:=true
+    ros2 launch musculo_ros sim.launch.py record:=true bag:=run1
 
 ``params_file`` defaults to the experiment's stable arrangement. With
 ``use_sim_time`` sim_rig publishes ``/clock`` and the other nodes follow it.
+With ``record`` the ``recorder`` writes the run into the rosbag2 bag ``bag``
+(default: ``rosbag2_<date>-<time>`` in the working directory; it must not
+exist), for ``analyze_bag``.
 """
 
 import os
@@ -12,6 +16,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -31,6 +36,13 @@ def generate_launch_description():
                               description='target joint angle theta_d [rad]'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='run on /clock published by sim_rig'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='record the run with the recorder'),
+        DeclareLaunchArgument('bag', default_value='',
+                              description='directory of the bag (empty: rosbag2_<date>-<time>)'),
+        Node(package='musculo_ros', executable='recorder', name='recorder', output='screen',
+             condition=IfCondition(LaunchConfiguration('record')),
+             parameters=[{'output': LaunchConfiguration('bag'), 'use_sim_time': sim_time}]),
         Node(package='musculo_ros', executable='sim_rig', name='sim_rig', output='screen',
              parameters=[params_file, {'publish_clock': sim_time}]),
         Node(package='musculo_ros', executable='commander', name='commander', output='screen',

@@ -54,11 +54,12 @@ def test_sim_launch_file_starts_installed_executables_with_installed_config():
     compile(path.read_text(), str(path), 'exec')
     nodes = _launch_nodes(path)
     assert sorted(n['executable'].value for n in nodes) == \
-        ['commander', 'sim_rig', 'stability_monitor']
+        ['commander', 'recorder', 'sim_rig', 'stability_monitor']
     for node in nodes:
         assert node['package'].value == 'musculo_ros'
         executable(node['executable'].value)
-    assert _launch_arguments(path) == {'params_file', 'theta_d', 'use_sim_time'}
+    assert _launch_arguments(path) == {'params_file', 'theta_d', 'use_sim_time', 'record', 'bag'}
+    _check_recorder(nodes)
     # The default parameter file: evaluate the expression the launch file gives
     # for it (with the real ament index) and check the path it resolves to.
     default = _default_of(path, 'params_file')
@@ -68,6 +69,17 @@ def test_sim_launch_file_starts_installed_executables_with_installed_config():
     assert resolved == (pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
                         / 'paper_rig_stable.yaml')
     assert resolved.is_file()
+
+
+def _check_recorder(nodes):
+    """The recorder starts only on ``record:=true``, and writes the bag ``bag``."""
+    (recorder,) = [n for n in nodes if n['executable'].value == 'recorder']
+    condition = recorder['condition']
+    assert condition.func.id == 'IfCondition'
+    assert ast.unparse(condition.args[0]) == "LaunchConfiguration('record')"
+    assert "'output': LaunchConfiguration('bag')" in ast.unparse(recorder['parameters'])
+    for other in nodes:
+        assert other is recorder or 'condition' not in other
 
 
 def _default_of(path, argument):
@@ -98,11 +110,13 @@ def test_rig_launch_file_starts_the_hardware_path():
     compile(path.read_text(), str(path), 'exec')
     nodes = _launch_nodes(path)
     assert sorted(n['executable'].value for n in nodes) == \
-        ['commander', 'encoder_driver', 'stability_monitor']
+        ['commander', 'encoder_driver', 'recorder', 'stability_monitor']
     for node in nodes:
         assert node['package'].value == 'musculo_ros'
         executable(node['executable'].value)
-    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d', 'dbc_file'}
+    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d', 'dbc_file',
+                                       'record', 'bag'}
+    _check_recorder(nodes)
     assert _evaluate_default(path, 'dbc_file') == share / 'config' / 'joint_encoder.dbc'
     assert _evaluate_default(path, 'params_file') == share / 'config' / 'paper_rig_stable.yaml'
     assert _evaluate_default(path, 'encoder_params') == share / 'config' / 'encoder_cia406.yaml'
