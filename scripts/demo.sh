@@ -6,4 +6,6 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 100 + 1 ))}"
 # Where `ros2 run musculo_ros <exe>` looks: <prefix>/lib/musculo_ros.
 prefix=$(python -c 'from ament_index_python.packages import get_package_prefix as p; print(p("musculo_ros"))')
-"$prefix/lib/musculo_ros/closed_loop_demo" "$@"
+# Every case is recorded into a bag of its own under log/demo-bags/ and analysed.
+bags="log/demo-bags/$(date -u +%Y-%m-%dT%H-%M-%S)-$$"
+"$prefix/lib/musculo_ros/closed_loop_demo" --bags "$bags" "$@"

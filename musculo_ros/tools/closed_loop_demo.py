@@ -1,13 +1,17 @@
 """
 ``closed_loop_demo``: the paper's four cases in closed loop, over DDS, on /clock.
 
-    ros2 run musculo_ros closed_loop_demo [--real-time-factor 5] [CASE.yaml ...]
+    ros2 run musculo_ros closed_loop_demo [--real-time-factor 5] [--bags DIR] [CASE.yaml ...]
 
 For each case it starts the installed ``sim_rig`` (publishing /clock,
 faster than real time), ``commander`` and ``stability_monitor`` as separate
 processes, waits for the verdict of that case's own monitor and prints
 the final state, the settling time or the end angle, and whether
-observation and theory agree. Unless told otherwise it keeps DDS on this
+observation and theory agree. With ``--bags DIR`` the ``recorder``
+records every case into the rosbag2 bag ``DIR/<case>``, and the demo ends
+by analysing each bag (``analyze_bag``): a table of what was measured,
+how far the model is from the recording, and the figures written into
+``DIR/<case>-figures``. Unless told otherwise it keeps DDS on this
 machine and in a domain of its own. Exit status: 0 when every case
 behaved as the theory predicts, 1 when one did not, 2 on bad input (one
 line naming it, before anything starts), 130 or 143 when stopped by
@@ -39,6 +43,9 @@ def build_parser():
                         help='sim_rig joint state rate in Hz of simulated time (default 100)')
     parser.add_argument('--timeout', type=float, default=60.0,
                         help='wall-clock seconds to wait for a verdict per case (default 60)')
+    parser.add_argument('--bags', metavar='DIR', default=None,
+                        help='record each case into the bag DIR/<case> and analyse it '
+                             '(DIR must not hold bags of those names)')
     return parser
 
 
@@ -54,6 +61,14 @@ def check_arguments(args):
                                             f'{args.timeout:g}')
     for case in args.cases:
         config_from_file(case)  # strict: every rig group given, no unknown name
+    if args.bags is not None:
+        bags = pathlib.Path(args.bags)
+        if bags.exists() and not bags.is_dir():
+            raise InvalidParameter('--bags', f'{bags} is not a directory')
+        for case in args.cases:
+            if (bags / pathlib.Path(case).stem).exists():
+                raise InvalidParameter('--bags', f'{bags / pathlib.Path(case).stem} exists; '
+                                                 'a bag is never overwritten')
 
 
 class _StopRequest:
@@ -91,6 +106,9 @@ def main(argv=None):
           f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}, real-time factor '
           f'{args.real_time_factor:g}, joint states at {args.rate:g} Hz (simulated time)',
           flush=True)
+    bags = None if args.bags is None else pathlib.Path(args.bags)
+    if bags is not None:
+        bags.mkdir(parents=True, exist_ok=True)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     observer = Observer()
     failures = 0
@@ -98,8 +116,9 @@ def main(argv=None):
         for case in args.cases:
             if stop():
                 raise Interrupted()
+            record = None if bags is None else bags / pathlib.Path(case).stem
             result = run_case(observer, case, args.real_time_factor, args.rate, args.timeout,
-                              interrupted=stop)
+                              interrupted=stop, record=record)
             print(format_result(pathlib.Path(case).stem, result), flush=True)
             failures += not passed(result)
     except Interrupted:
@@ -141,6 +160,8 @@ def format_result(name, result):
     lines.append(f'  took         {result["wall_time"]:.1f} s wall'
                  + ('' if sim is None or math.isnan(sim) else f', {sim:.1f} s simulated')
                  + f'; node exit codes {result["exit_codes"]}')
+    if result.get('bag') is not None:
+        lines.append(f'  recorded     {result["bag"]}')
     if not passed(result):
         lines.append('  node logs    ' + ', '.join(result['logs'].values()))
     return '\n'.join(lines)
