@@ -25,6 +25,7 @@ setup(
     license='BSD-3-Clause',
     entry_points={
         'console_scripts': [
+            'analyze_bag = musculo_ros.nodes.entry_points:analyze_bag',
             'basin_map = musculo_ros.nodes.entry_points:basin_map',
             'closed_loop_demo = musculo_ros.nodes.entry_points:closed_loop_demo',
             'commander = musculo_ros.nodes.entry_points:commander',

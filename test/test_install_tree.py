@@ -10,7 +10,7 @@ import musculo_ros
 import pytest
 
 EXECUTABLES = ('sim_rig', 'commander', 'stability_monitor', 'stability_report',
-               'closed_loop_demo', 'encoder_driver', 'basin_map')
+               'closed_loop_demo', 'encoder_driver', 'basin_map', 'analyze_bag')
 
 
 def test_tests_run_against_the_install_tree():

@@ -24,6 +24,11 @@ def _run_tool(module):
     return shutdown.settled(importlib.import_module(module).main())
 
 
+def analyze_bag():
+    """``ros2 run musculo_ros analyze_bag``."""
+    return _run_tool('musculo_ros.tools.analyze_bag')
+
+
 def basin_map():
     """``ros2 run musculo_ros basin_map``."""
     return _run_tool('musculo_ros.tools.basin_map')

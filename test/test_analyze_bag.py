@@ -1,0 +1,163 @@
+"""``analyze_bag``: the command line, its outputs, the written parameter file, bad input."""
+
+import json
+import subprocess
+
+from conftest import executable
+from musculo_ros.core.config import config_from_file, load_parameter_file
+from musculo_ros.core.dynamics import PenalisedRig
+from musculo_ros.core.model import commanded_tensions, joint_torque
+from musculo_ros.tools import analyze_bag
+from musculo_ros.tools.bags import write_joint_bag
+import numpy as np
+import pytest
+
+TRUE_INERTIA, TRUE_VISCOSITY = 5.0e-3, 0.12
+
+
+@pytest.fixture(scope='module')
+def rig_bag(tmp_path_factory, config_dir):
+    """Write a sim_rig-like bag of the stable rig case with another inertia and damping."""
+    config = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
+    tensions = commanded_tensions(config.geometry, config.theta_d,
+                                  config.control.muscle1_tension, config.control.max_tension)
+    dynamics = config.dynamics.__class__(**{**config.dynamics.__dict__,
+                                            'inertia': TRUE_INERTIA,
+                                            'viscosity': TRUE_VISCOSITY})
+    rig = PenalisedRig(config.geometry, dynamics, config.theta0, 0.0)
+    times = np.arange(0.0, 4.5, 0.005)
+    states = []
+    for t in times:
+        if rig.time < 0.2 <= t:
+            rig.set_tensions(tensions, 0.2)
+        states.append(rig.advance(t))
+    states = np.array(states)
+    theta = states[:, 0] + np.random.default_rng(7).normal(0.0, 1e-4, len(times))
+    # A rig that publishes noisy angles, and the torque at the angles it publishes.
+    loaded = times >= 0.2
+    efforts = np.where(loaded, joint_torque(config.geometry, theta, tensions), 0.0)
+    path = tmp_path_factory.mktemp('bags') / 'rig'
+    return write_joint_bag(path, times, theta, states[:, 1], efforts,
+                           setpoints=[(0.2 + 0.02 * k, tensions) for k in range(200)],
+                           theta_d=[(0.0, config.theta_d)], storage='sqlite3')
+
+
+def run(argv, capsys):
+    code = analyze_bag.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_the_text_summary(rig_bag, config_dir, capsys):
+    code, out, err = run([rig_bag, '--params-file', config_dir / 'paper_rig_stable.yaml'],
+                         capsys)
+    assert code == 0, err
+    assert 'timed from the command' in out
+    assert 'verdict      converged' in out
+    assert 'deviation RMS' in out
+    assert err == ''
+
+
+def test_json_and_out_directory_hold_the_same_summary(rig_bag, config_dir, tmp_path, capsys):
+    out_dir = tmp_path / 'new' / 'dir'
+    code, out, err = run([rig_bag, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--json', '--out', out_dir], capsys)
+    assert code == 0, err
+    document = json.loads(out)
+    written = json.loads((out_dir / analyze_bag.SUMMARY_FILE).read_text())
+    document.pop('written_params')
+    assert written == document
+    assert document['verdict'] == 'converged'
+    assert document['timed_from'] == 'command'
+    assert 0.2 <= document['run_start_stamp_s'] <= 0.205
+    assert document['storage'] == 'sqlite3'
+    assert 0.0 < document['settling_time_s'] < document['duration_s']
+    assert document['theta_d_source'] == '/theta_d'
+    # The wrong inertia and damping show: more than the noise apart.
+    assert document['model']['rms_deviation_rad'] > 1e-3
+
+
+def test_fit_and_write_params(rig_bag, config_dir, tmp_path, capsys):
+    out_file = tmp_path / 'fitted.yaml'
+    code, out, err = run([rig_bag, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--fit', 'inertia,viscosity,zero_offset', '--write-params', out_file,
+                          '--json'], capsys)
+    assert code == 0, err
+    fit = json.loads(out)['fit']
+    for name, truth in (('inertia', TRUE_INERTIA), ('viscosity', TRUE_VISCOSITY),
+                        ('zero_offset', 0.0)):
+        value = fit['parameters'][name]
+        assert abs(value['value'] - truth) < 3.0 * value['standard_error'], name
+    assert fit['rms_deviation_after_rad'] < 2e-4 < fit['rms_deviation_before_rad']
+    fitted = config_from_file(str(out_file))
+    assert fitted.dynamics.inertia == fit['parameters']['inertia']['value']
+    assert fitted.dynamics.viscosity == fit['parameters']['viscosity']['value']
+    original = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
+    assert fitted.geometry == original.geometry
+    assert fitted.theta_d == original.theta_d
+    # No encoder.zero_offset in the input file: the offset is left to the user, in a comment.
+    assert 'encoder.zero_offset' not in load_parameter_file(str(out_file))
+    assert 'add it to encoder.zero_offset' in out_file.read_text()
+    # Never over an existing file.
+    code, out, err = run([rig_bag, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--fit', 'inertia', '--write-params', out_file], capsys)
+    assert code == 2
+    assert err.strip() == f'analyze_bag: error: --write-params: {out_file} exists: not overwritten'
+
+
+def test_a_fitted_zero_offset_moves_the_encoders_zero_offset(rig_bag, config_dir, tmp_path,
+                                                             capsys):
+    params = tmp_path / 'with_encoder.yaml'
+    params.write_text((config_dir / 'paper_rig_stable.yaml').read_text()
+                      + '    encoder:\n      zero_offset: 1.5\n')
+    out_file = tmp_path / 'fitted.yaml'
+    code, out, err = run([rig_bag, '--params-file', params, '--fit',
+                          'inertia,viscosity,zero_offset', '--write-params', out_file, '--json'],
+                         capsys)
+    assert code == 0, err
+    offset = json.loads(out)['fit']['parameters']['zero_offset']['value']
+    assert load_parameter_file(str(out_file))['encoder.zero_offset'] == pytest.approx(
+        1.5 + offset, abs=1e-15)
+
+
+def test_the_summary_table_of_several_runs(rig_bag, config_dir):
+    analyses = [analyze_bag.analyse_bag(rig_bag, params_file=config_dir / 'paper_rig_stable.yaml'),
+                analyze_bag.analyse_bag(rig_bag, config=config_from_file(
+                    str(config_dir / 'paper_rig_stable.yaml')))]
+    table = analyze_bag.format_table(analyses, labels=['first', 'second'])
+    lines = table.splitlines()
+    assert len(lines) == 4
+    assert lines[2].startswith('first') and lines[3].startswith('second')
+    assert lines[2].split()[1:] == lines[3].split()[1:]
+    assert 'converged' in lines[2]
+
+
+@pytest.mark.parametrize('case', ['missing', 'not_a_bag', 'bad_fit', 'no_joint',
+                                  'write_without_fit', 'bad_params'])
+def test_bad_input_is_one_line_and_status_2(rig_bag, tmp_path, config_dir, capsys, case):
+    argv = {
+        'missing': [tmp_path / 'nothing'],
+        'not_a_bag': [config_dir / 'paper_rig_stable.yaml'],
+        'bad_fit': [rig_bag, '--fit', 'inertia,mass'],
+        'no_joint': [rig_bag, '--joint-name', 'elbow'],
+        'write_without_fit': [rig_bag, '--write-params', tmp_path / 'out.yaml'],
+        'bad_params': [rig_bag, '--params-file', tmp_path / 'none.yaml'],
+    }[case]
+    code, out, err = run(argv, capsys)
+    assert code == 2
+    assert out == ''
+    assert len(err.splitlines()) == 1 and err.startswith('analyze_bag: error: ')
+    assert 'Traceback' not in err
+
+
+def test_the_installed_executable(rig_bag, config_dir, tmp_path):
+    done = subprocess.run([executable('analyze_bag'), str(rig_bag), '--params-file',
+                           str(config_dir / 'paper_rig_stable.yaml'), '--json'],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)['verdict'] == 'converged'
+    broken = subprocess.run([executable('analyze_bag'), str(tmp_path / 'nothing')],
+                            capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert broken.returncode == 2
+    assert broken.stderr.strip() == f'analyze_bag: error: {tmp_path / "nothing"}: ' \
+                                    'no such file or directory'

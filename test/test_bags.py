@@ -1,0 +1,157 @@
+"""Bags of a run, written and read with rosbags: both storages, and every bad bag."""
+
+import math
+import shutil
+import sqlite3
+
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.tools.bags import read_run, write_joint_bag
+import numpy as np
+import pytest
+
+T = np.arange(0.0, 1.0, 0.01) + 1.7e9  # stamps on the wall clock, as a rig's are
+THETA = np.sin(T - T[0])
+OMEGA = np.cos(T - T[0])
+EFFORT = -0.1 * THETA
+SETPOINTS = [(T[10], (7.84, 7.05)), (T[50], (6.0, 5.5))]
+TARGETS = [(T[0], 0.2618)]
+
+
+def write(path, storage='mcap', **changes):
+    arguments = {'t': T, 'theta': THETA, 'omega': OMEGA, 'effort': EFFORT,
+                 'setpoints': SETPOINTS, 'theta_d': TARGETS, 'storage': storage}
+    arguments.update(changes)
+    return write_joint_bag(path, **arguments)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_written_bag_reads_back_as_written(tmp_path, storage):
+    recording = read_run(write(tmp_path / 'bag', storage))
+    assert recording.storage == storage
+    assert recording.joint_name == 'joint1'
+    assert np.allclose(recording.t, T, rtol=0.0, atol=1e-6)  # stamps to the nanosecond
+    assert np.array_equal(recording.theta, THETA)
+    assert np.array_equal(recording.omega, OMEGA)
+    assert np.array_equal(recording.effort, EFFORT)
+    assert np.allclose(recording.received, T, rtol=0.0, atol=1e-6)
+    assert np.array_equal(recording.setpoints, [f for _, f in SETPOINTS])
+    assert np.allclose(recording.setpoint_received, [at for at, _ in SETPOINTS], atol=1e-6)
+    assert recording.theta_d_values.tolist() == [0.2618]
+
+
+@pytest.mark.parametrize('storage,suffix', [('mcap', '.mcap'), ('sqlite3', '.db3')])
+def test_a_bare_storage_file_reads_too(tmp_path, storage, suffix):
+    bag = write(tmp_path / 'bag', storage)
+    files = list(bag.glob(f'*{suffix}'))
+    assert len(files) == 1
+    recording = read_run(files[0])
+    assert recording.storage == storage
+    assert len(recording.t) == len(T)
+
+
+def test_joint_states_without_effort_read_as_nan_and_receive_times_are_kept(tmp_path):
+    recording = read_run(write(tmp_path / 'bag', effort=None, setpoints=(), theta_d=(),
+                               received_offset=-12.5))
+    assert not recording.has_effort
+    assert np.all(np.isnan(recording.effort))
+    assert np.allclose(recording.received, T - 12.5, rtol=0.0, atol=1e-6)
+    assert recording.setpoints.shape == (0, 2)
+    assert len(recording.theta_d_values) == 0
+
+
+def test_setpoints_that_no_rig_would_take_are_left_out(tmp_path):
+    bad = [(T[5], (1.0, math.nan)), (T[6], (-1.0, 2.0)), (T[7], (1.0, 2.0))]
+    recording = read_run(write(tmp_path / 'bag', setpoints=bad))
+    assert recording.setpoints.tolist() == [[1.0, 2.0]]
+
+
+def error_of(path, **options):
+    with pytest.raises(InvalidParameter) as raised:
+        read_run(path, **options)
+    message = str(raised.value)
+    assert '\n' not in message
+    return message
+
+
+def test_a_missing_path(tmp_path):
+    assert 'no such file' in error_of(tmp_path / 'nothing')
+
+
+def test_something_that_is_not_a_bag(tmp_path):
+    (tmp_path / 'notes.txt').write_text('hello')
+    assert 'cannot be read as a rosbag2 bag' in error_of(tmp_path / 'notes.txt')
+    (tmp_path / 'empty').mkdir()
+    assert 'cannot be read as a rosbag2 bag' in error_of(tmp_path / 'empty')
+
+
+def test_a_truncated_mcap_file(tmp_path):
+    bag = write(tmp_path / 'bag', 'mcap')
+    storage_file = next(bag.glob('*.mcap'))
+    data = storage_file.read_bytes()
+    storage_file.write_bytes(data[:len(data) // 2])
+    assert 'cannot be read' in error_of(bag)
+
+
+def test_a_garbled_sqlite_database(tmp_path):
+    bag = write(tmp_path / 'bag', 'sqlite3')
+    database = next(bag.glob('*.db3'))
+    data = bytearray(database.read_bytes())
+    data[100:4000] = bytes(len(data[100:4000]))
+    database.write_bytes(bytes(data))
+    assert 'cannot be read' in error_of(bag)
+
+
+def test_a_sqlite_database_without_its_tables(tmp_path):
+    bag = write(tmp_path / 'bag', 'sqlite3')
+    with sqlite3.connect(next(bag.glob('*.db3'))) as connection:
+        connection.execute('DROP TABLE messages')
+    assert 'cannot be read' in error_of(bag)
+
+
+def test_a_garbled_metadata_file(tmp_path):
+    bag = write(tmp_path / 'bag', 'mcap')
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: [unclosed')
+    assert 'cannot be read' in error_of(bag)
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: {version: 9}\n')
+    assert 'cannot be read' in error_of(bag)
+
+
+def test_a_bag_whose_storage_file_is_gone(tmp_path):
+    bag = write(tmp_path / 'bag', 'mcap')
+    for path in bag.glob('*.mcap'):
+        path.unlink()
+    assert 'missing' in error_of(bag)
+
+
+def test_a_bag_without_joint_states(tmp_path):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(tmp_path / 'bag', version=9) as writer:
+        connection = writer.add_connection('/theta_d', 'std_msgs/msg/Float64',
+                                           typestore=typestore)
+        message = typestore.types['std_msgs/msg/Float64'](data=0.3)
+        writer.write(connection, 1, typestore.serialize_cdr(message, 'std_msgs/msg/Float64'))
+    message = error_of(tmp_path / 'bag')
+    assert 'no /joint_states' in message and '/theta_d' in message
+
+
+def test_a_bag_without_samples_of_our_joint(tmp_path):
+    bag = write(tmp_path / 'bag', joint_name='elbow')
+    message = error_of(bag)
+    assert "joint 'joint1'" in message and 'elbow' in message
+    assert len(read_run(bag, joint_name='elbow').t) == len(T)
+
+
+def test_a_bag_copied_without_its_metadata_still_names_the_problem(tmp_path):
+    bag = write(tmp_path / 'bag', 'sqlite3')
+    copy = tmp_path / 'copy'
+    copy.mkdir()
+    for path in bag.glob('*.db3'):
+        shutil.copy(path, copy / path.name)
+    assert 'cannot be read as a rosbag2 bag' in error_of(copy)
+
+
+def test_the_writer_refuses_an_unknown_storage(tmp_path):
+    with pytest.raises(InvalidParameter, match='storage'):
+        write(tmp_path / 'bag', storage='csv')
