@@ -680,7 +680,9 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
     index, onset = find_onset(recording, geometry, schedule, command_start, settings)
     if onset is None:
         notes.append('the start of the run is not seen in the joint states (no effort showing '
-                     'the command, no release): timed from the first joint state after it')
+                     'the command, no release): timed from the first joint state after the '
+                     'command')
+        index = min(int(np.searchsorted(recording.t, command_start)), len(recording.t) - 1)
         onset = Onset(_sample(recording, index), SettlingFrom.FIRST_SAMPLE)
     schedule = _place_changes(recording, geometry, dynamics, schedule, index,
                               settings.effort_tolerance)
@@ -700,6 +702,7 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
     theta_start, omega_start = float(theta[0]), float(omega[0])
     step = abs(theta_d - theta_start)
     band = SETTLING_BAND * step
+    beyond = overshoot(theta, theta_d, theta_start)
     at_rest = abs(float(omega[-1])) < settings.rest_velocity
     model_theta = simulate(geometry, dynamics, schedule, t, theta_start, omega_start)
     model_rms, model_max = deviation(theta, model_theta)
@@ -713,9 +716,7 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
         t=t - t[0], theta=theta, omega=omega, final_error=float(theta[-1] - theta_d),
         settling_time=settling_time(t, theta, theta_d, band), settling_band=band,
         monitor_settling_time=float(machine.settling_time),
-        overshoot=overshoot(theta, theta_d, theta_start),
-        overshoot_percent=(100.0 * overshoot(theta, theta_d, theta_start) / step
-                           if step > 0.0 else math.nan),
+        overshoot=beyond, overshoot_percent=100.0 * beyond / step if step > 0.0 else math.nan,
         verdict=machine.state, at_rest=at_rest,
         ended_at=machine.resting_place(float(theta[-1])) if at_rest else RestingPlace.UNKNOWN,
         consistent=machine.consistent, prediction=machine.prediction.reason,

@@ -27,8 +27,8 @@ import sys
 from musculo_ros.core.config import config_from_file, config_from_parameters, \
     load_parameter_file
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.run_analysis import (analyse_recording, FitParameter, fitted_dynamics,
-                                           MonitorSettings, parse_fit_names)
+from musculo_ros.core.run_analysis import (analyse_recording, FIT_UNITS, FitParameter,
+                                           fitted_dynamics, MonitorSettings, parse_fit_names)
 from musculo_ros.tools.bags import read_run
 import yaml
 
@@ -40,18 +40,17 @@ def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1'
     """
     Read the bag at ``path`` and return its :class:`BagAnalysis`.
 
-    The rig is ``config`` (a RigConfig), or the case of ``params_file``
-    (whose monitor parameters, if any, are used too), or else the nodes'
-    defaults. ``fit``: :class:`FitParameter` names to fit (none: no fit).
+    The rig is ``config`` (a RigConfig), or else the case of
+    ``params_file``, or else the nodes' defaults; the monitor's parameters
+    (``tolerance``, ``settle_window`` ...) come from ``params_file`` where
+    it gives them. ``fit``: :class:`FitParameter` names to fit (none: no fit).
     Raises :class:`InvalidParameter` (one line) on bad input.
     """
-    values = {}
-    if params_file is not None:
-        values = load_parameter_file(params_file)
-        config = config_from_file(params_file)
-        source = str(params_file)
-    elif config is not None:
-        source = 'given config'
+    values = {} if params_file is None else load_parameter_file(params_file)
+    if config is not None:
+        source = 'given config' if params_file is None else str(params_file)
+    elif params_file is not None:
+        config, source = config_from_file(params_file), str(params_file)
     else:
         config = config_from_parameters({})
         source = 'defaults (config/paper_rig_stable.yaml)'
@@ -136,7 +135,12 @@ def write_outputs(directory, analysis):
 
 
 def write_figures(directory, analysis):
-    """Write the figures of ``analysis`` into ``directory``: none yet (figures come separately)."""
+    """
+    Write the figures of ``analysis`` into ``directory``; return their paths.
+
+    The one call site of the figures (``musculo_ros.tools.figures``, wired
+    in separately): none are written yet.
+    """
     return []
 
 
@@ -240,19 +244,17 @@ def format_summary(analysis):
         fit = a.fit
         for name in fit.names:
             lines.append(f'  fit          {name.value:<12} = {fit.values[name]:.6g} '
-                         f'+- {fit.errors[name]:.2g} {_unit(name)} '
+                         f'+- {fit.errors[name]:.2g} {FIT_UNITS[name]} '
                          f'(from {fit.initial[name]:.4g})')
+        lines.append(f'  fit          start state theta(0) = {fit.start_theta:+.6f} '
+                     f'+- {fit.start_errors[0]:.2g} rad, omega(0) = {fit.start_omega:+.4g} '
+                     f'+- {fit.start_errors[1]:.2g} rad/s (fitted with them)')
         lines.append(f'  fit          deviation RMS {fit.rms_before:.3e} -> {fit.rms_after:.3e} '
                      f'rad, max {fit.max_before:.3e} -> {fit.max_after:.3e} rad '
                      f'({fit.evaluations} integrations'
                      f'{"" if fit.converged else ", NOT converged"})')
     lines += [f'  note         {note}' for note in a.notes]
     return '\n'.join(lines)
-
-
-def _unit(name):
-    from musculo_ros.core.run_analysis import FIT_UNITS
-    return FIT_UNITS[name]
 
 
 def format_table(analyses, labels=None):
