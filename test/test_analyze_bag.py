@@ -25,7 +25,7 @@ def rig_bag(tmp_path_factory, config_dir):
                                             'inertia': TRUE_INERTIA,
                                             'viscosity': TRUE_VISCOSITY})
     rig = PenalisedRig(config.geometry, dynamics, config.theta0, 0.0)
-    times = np.arange(0.0, 4.5, 0.005)
+    times = np.arange(0.0, 3.6, 0.005)
     states = []
     for t in times:
         if rig.time < 0.2 <= t:
@@ -38,7 +38,7 @@ def rig_bag(tmp_path_factory, config_dir):
     efforts = np.where(loaded, joint_torque(config.geometry, theta, tensions), 0.0)
     path = tmp_path_factory.mktemp('bags') / 'rig'
     return write_joint_bag(path, times, theta, states[:, 1], efforts,
-                           setpoints=[(0.2 + 0.02 * k, tensions) for k in range(200)],
+                           setpoints=[(0.2 + 0.02 * k, tensions) for k in range(170)],
                            theta_d=[(0.0, config.theta_d)], storage='sqlite3')
 
 

@@ -20,12 +20,13 @@ def command(config):
 
 
 def simulated(config, times, tensions, command_at=None, release_at=None, effort=True,
-              inertia=None, viscosity=None):
+              inertia=None, viscosity=None, setpoint_at=None):
     """
     Sample eq:peq at ``times`` as sim_rig would publish it; return the Recording.
 
     Tensions from t = 0 (``command_at`` None) or from ``command_at`` (limp
-    before); with ``release_at`` the link is held until then.
+    before); with ``release_at`` the link is held until then. The bag
+    receives the setpoint at ``command_at``, or at ``setpoint_at``.
     """
     dynamics = config.dynamics
     if inertia is not None or viscosity is not None:
@@ -46,7 +47,7 @@ def simulated(config, times, tensions, command_at=None, release_at=None, effort=
         states.append(rig.advance(t))
         efforts.append(rig.torque() if effort else math.nan)
     states = np.array(states)
-    setpoint_at = [] if command_at is None else [command_at]
+    setpoint_at = [setpoint_at or command_at] if (setpoint_at or command_at) else []
     return Recording(
         t=np.asarray(times, dtype=float), theta=states[:, 0], omega=states[:, 1],
         effort=np.array(efforts), received=np.asarray(times, dtype=float),
@@ -114,7 +115,10 @@ def test_a_constructed_approach_through_the_whole_analysis(paper_config):
 def test_the_paper_stable_simulation_matches_the_model_and_converges(paper_config):
     config = paper_config('paper_sim_stable')
     times = np.arange(0.0, 12.0, 0.01)
-    analysis = analyse_recording(simulated(config, times, command(config)), config)
+    # Loaded from t = 0 (sim_rig's initial_tensions); the commander's setpoint comes later.
+    recording = simulated(config, times, command(config), setpoint_at=1.5)
+    analysis = analyse_recording(recording, config)
+    assert analysis.t_start == 0.0
     assert analysis.model_max < 1e-5
     assert analysis.verdict is RunState.CONVERGED
     assert analysis.ended_at is RestingPlace.THETA_D

@@ -410,20 +410,29 @@ def find_onset(recording, geometry, schedule, command_start, settings):
     """
     Return ``(index, Onset)`` of the run's start, with the monitor's onset detector.
 
-    Joint states with effort are watched from a moment before the
-    command arrived (the rig may show it first); without effort, from the
-    first one after it, which is the angle the link is held at. None for
-    the Onset when the start is never seen.
+    Joint states with effort are watched from the last one before the
+    command arrived that shows other tensions (the rig may show the
+    command before the bag has it, and a rig loaded from its first sample
+    on shows it throughout); without effort, from the first one after the
+    command, which is the angle the link is held at. None for the Onset
+    when the start is never seen.
     """
     detector = OnsetDetector(settings.effort_tolerance,
                              release_threshold=settings.release_threshold)
     detector.arm(geometry, schedule.tensions[0])
     for tensions in schedule.tensions[1:]:
         detector.widen(tensions)
-    slack = _ARRIVAL_SLACK if recording.has_effort else 0.0
-    start = int(np.searchsorted(recording.t, command_start - slack, side='left'))
-    start = min(start, len(recording.t) - 1)
-    for index in range(start, len(recording.t)):
+    t = recording.t
+    start = min(int(np.searchsorted(t, command_start, side='left')), len(t) - 1)
+    if recording.has_effort:
+        early = int(np.searchsorted(t, command_start - _ARRIVAL_SLACK, side='left'))
+        shows = np.zeros(early, dtype=bool)
+        for tensions in schedule.tensions:
+            shows |= np.abs(recording.effort[:early] - joint_torque(
+                geometry, recording.theta[:early], tensions)) <= settings.effort_tolerance
+        other = np.flatnonzero(~shows)
+        start = min(int(other[-1]) if len(other) else 0, start)
+    for index in range(start, len(t)):
         sample = _sample(recording, index)
         detector.record(sample)
         onset = detector.observe(sample)
