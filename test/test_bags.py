@@ -73,6 +73,17 @@ def error_of(path, **options):
     return message
 
 
+def write_one(path, topic, msgtype, message):
+    """Write a bag of one message of one topic; ``message`` makes it from the types."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(path, version=9) as writer:
+        connection = writer.add_connection(topic, msgtype, typestore=typestore)
+        writer.write(connection, 1, typestore.serialize_cdr(message(typestore.types), msgtype))
+    return path
+
+
 def test_a_missing_path(tmp_path):
     assert 'no such file' in error_of(tmp_path / 'nothing')
 
@@ -124,15 +135,9 @@ def test_a_bag_whose_storage_file_is_gone(tmp_path):
 
 
 def test_a_bag_without_joint_states(tmp_path):
-    from rosbags.rosbag2 import Writer
-    from rosbags.typesys import get_typestore, Stores
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    with Writer(tmp_path / 'bag', version=9) as writer:
-        connection = writer.add_connection('/theta_d', 'std_msgs/msg/Float64',
-                                           typestore=typestore)
-        message = typestore.types['std_msgs/msg/Float64'](data=0.3)
-        writer.write(connection, 1, typestore.serialize_cdr(message, 'std_msgs/msg/Float64'))
-    message = error_of(tmp_path / 'bag')
+    bag = write_one(tmp_path / 'bag', '/theta_d', 'std_msgs/msg/Float64',
+                    lambda types: types['std_msgs/msg/Float64'](data=0.3))
+    message = error_of(bag)
     assert 'no /joint_states' in message and '/theta_d' in message
 
 
@@ -155,3 +160,21 @@ def test_a_bag_copied_without_its_metadata_still_names_the_problem(tmp_path):
 def test_the_writer_refuses_an_unknown_storage(tmp_path):
     with pytest.raises(InvalidParameter, match='storage'):
         write(tmp_path / 'bag', storage='csv')
+
+
+def test_joint_states_of_another_type_are_named(tmp_path):
+    bag = write_one(tmp_path / 'bag', '/joint_states', 'std_msgs/msg/Float64',
+                    lambda types: types['std_msgs/msg/Float64'](data=0.3))
+    assert 'is std_msgs/msg/Float64, expected sensor_msgs/msg/JointState' in error_of(bag)
+
+
+def test_a_topic_recorded_without_its_leading_slash_is_the_same_topic(tmp_path):
+    def joint_state(types):
+        stamp = types['builtin_interfaces/msg/Time'](sec=3, nanosec=5)
+        return types['sensor_msgs/msg/JointState'](
+            header=types['std_msgs/msg/Header'](stamp=stamp, frame_id=''), name=['joint1'],
+            position=np.array([0.25]), velocity=np.array([0.0]), effort=np.array([]))
+    bag = write_one(tmp_path / 'bag', 'joint_states', 'sensor_msgs/msg/JointState', joint_state)
+    recording = read_run(bag)
+    assert recording.theta.tolist() == [0.25]
+    assert recording.t[0] == pytest.approx(3.000000005)

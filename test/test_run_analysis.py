@@ -288,3 +288,12 @@ def test_a_target_outside_the_joint_range_is_refused(paper_config):
     recording.theta_d_values = np.array([3.0])
     with pytest.raises(InvalidParameter, match='theta_d'):
         analyse_recording(recording, config)
+
+
+def test_a_rig_left_limp_has_no_command_to_analyse(paper_config):
+    config = paper_config('paper_rig_stable')
+    recording = simulated(config, np.arange(0.0, 1.0, 0.01), command(config), command_at=0.5)
+    recording.setpoint_received = np.array([0.5, 0.8])
+    recording.setpoints = np.array([command(config), [0.0, 0.0]])
+    with pytest.raises(InvalidParameter, match='ended limp'):
+        analyse_recording(recording, config)

@@ -388,6 +388,10 @@ def command_of(recording, config):
         notes.append('no setpoints in the bag: tensions v(theta_d) from the parameters')
         schedule = TensionSchedule(np.array([-math.inf]), command[None, :])
         return theta_d, source, schedule, float(recording.t[0]), notes
+    if not np.any(tensions[-1]):
+        raise InvalidParameter(recording.source or 'bag',
+                               'the last setpoint is (0, 0) N: the rig ended limp, with no '
+                               'command to analyse')
     first = len(tensions) - 1
     while first > 0 and _same_direction(tensions[first - 1], tensions[-1]):
         first -= 1

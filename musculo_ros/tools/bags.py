@@ -67,25 +67,26 @@ def read_run(path, joint_name='joint1'):
     try:
         with AnyReader([bag], default_typestore=_typestore()) as reader:
             storage = _storage_of(reader)
-            wanted = [c for c in reader.connections if c.topic in MESSAGE_TYPES]
-            if not any(c.topic == JOINT_STATES for c in wanted):
+            wanted = [c for c in reader.connections if _topic(c) in MESSAGE_TYPES]
+            if not any(_topic(c) == JOINT_STATES for c in wanted):
                 topics = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
                 raise InvalidParameter(str(path),
                                        f'has no {JOINT_STATES} topic (topics: {topics})')
             for connection in wanted:
-                if connection.msgtype != MESSAGE_TYPES[connection.topic]:
+                if connection.msgtype != MESSAGE_TYPES[_topic(connection)]:
                     raise InvalidParameter(
                         str(path), f'{connection.topic} is {connection.msgtype}, expected '
-                                   f'{MESSAGE_TYPES[connection.topic]}')
+                                   f'{MESSAGE_TYPES[_topic(connection)]}')
             for connection, received, raw in reader.messages(connections=wanted):
                 message = reader.deserialize(raw, connection.msgtype)
                 received = received * 1e-9
-                if connection.topic == JOINT_STATES:
+                topic = _topic(connection)
+                if topic == JOINT_STATES:
                     names_seen.update(message.name)
                     sample = _joint_sample(message, joint_name)
                     if sample is not None:
                         joints.append((received,) + sample)
-                elif connection.topic == TENSION_SETPOINTS:
+                elif topic == TENSION_SETPOINTS:
                     data = np.asarray(message.data, dtype=float)
                     # Setpoints the rig would drop (wrong length, NaN, negative) never acted.
                     if data.size == 2 and np.all(np.isfinite(data)) and np.all(data >= 0.0):
@@ -112,6 +113,11 @@ def read_run(path, joint_name='joint1'):
         setpoints=setpoints[:, 1:], theta_d_received=targets[:, 0],
         theta_d_values=targets[:, 1], joint_name=joint_name, source=str(path),
         storage=storage)
+
+
+def _topic(connection):
+    """Return the topic of a connection, fully qualified (a recorder may leave the slash out)."""
+    return '/' + connection.topic.lstrip('/')
 
 
 def _storage_of(reader):
