@@ -297,3 +297,17 @@ def test_a_rig_left_limp_has_no_command_to_analyse(paper_config):
     recording.setpoints = np.array([command(config), [0.0, 0.0]])
     with pytest.raises(InvalidParameter, match='ended limp'):
         analyse_recording(recording, config)
+
+
+def test_a_parameter_file_that_is_not_the_rigs_is_said(paper_config):
+    # A bag of the simulation case analysed with the experiment's file: its efforts never
+    # show the tensions as that geometry would, and the tensions do not balance there.
+    simulation, rig = paper_config('paper_sim_stable'), paper_config('paper_rig_stable')
+    recording = simulated(simulation, np.arange(0.0, 1.0, 0.01), command(simulation),
+                          command_at=0.3)
+    analysis = analyse_recording(recording, rig)
+    notes = ' '.join(analysis.notes)
+    assert 'do not balance at theta_d' in notes
+    assert 'start of the run is not seen' in notes
+    assert analysis.timed_from is SettlingFrom.FIRST_SAMPLE
+    assert analysis.t_start == pytest.approx(0.3)
