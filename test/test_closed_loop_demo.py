@@ -67,6 +67,34 @@ def test_one_case_runs_and_prints_its_own_run(config_dir, tmp_path):
     assert len(logs) == 1 and f'monitoring session {run.group(1)}' in logs[0]
 
 
+def test_a_recorded_case_ends_with_the_analysis_of_its_bag(config_dir, tmp_path):
+    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
+    bags = tmp_path / 'bags'
+    result = demo('--bags', str(bags), str(config_dir / 'paper_sim_stable.yaml'), env=env)
+    out, err = result.communicate(timeout=180)
+    assert result.returncode == 0, out + err
+    assert 'node exit codes [0, 0, 0, 0]' in out  # sim_rig, monitor, commander, recorder
+    assert f'recorded     {bags / "paper_sim_stable"}' in out
+    (row,) = [line for line in out.splitlines() if line.startswith('paper_sim_stable ')]
+    columns = row.split()
+    assert columns[1] == '+0.26180' and columns[6:8] == ['converged', 'theta_d']
+    # The recorder's bag, re-simulated, is the model that produced it.
+    assert float(columns[8]) < 1e-6
+    figures = bags / 'paper_sim_stable-figures'
+    for name in ('analysis.json', 'potential.png', 'motion.png', 'rig.png'):
+        assert f'  {figures / name}' in out
+        assert (figures / name).stat().st_size > 0
+
+
+def test_bags_of_an_earlier_run_are_never_overwritten(config_dir, tmp_path):
+    (tmp_path / 'paper_sim_stable').mkdir()
+    result = demo('--bags', str(tmp_path), str(config_dir / 'paper_sim_stable.yaml'))
+    out, err = result.communicate(timeout=30)
+    assert result.returncode == 2 and out == ''
+    assert err.strip() == (f'closed_loop_demo: error: --bags: {tmp_path / "paper_sim_stable"} '
+                           'exists; a bag is never overwritten')
+
+
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tmp_path, sig):
     env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))

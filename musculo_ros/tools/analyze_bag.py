@@ -119,29 +119,52 @@ def write_parameter_file(path, analysis, params_file=None):
 
 def write_outputs(directory, analysis):
     """
-    Write the results of ``analysis`` into ``directory`` (created if needed).
+    Write the results of ``analysis`` into ``directory`` (created if needed); return the paths.
 
-    The JSON summary goes to ``analysis.json``. This is the one place
-    where the figures are to be written too.
+    ``analysis.json`` (what ``--json`` prints) and the three figures of
+    :func:`write_figures`.
     """
     try:
         os.makedirs(directory, exist_ok=True)
-        with open(os.path.join(directory, SUMMARY_FILE), 'w', encoding='utf-8') as stream:
+        summary = os.path.join(directory, SUMMARY_FILE)
+        with open(summary, 'w', encoding='utf-8') as stream:
             json.dump(analysis.as_dict(), stream, indent=1, allow_nan=False)
     except OSError as error:
         raise InvalidParameter('--out', f'cannot write into {directory}: '
                                         f'{error.strerror}') from None
-    write_figures(directory, analysis)
+    return [summary, *write_figures(directory, analysis)]
+
+
+# The figures of a run, as the paper draws them: file name -> what it shows.
+FIGURE_FILES = ('potential.png', 'motion.png', 'rig.png')
 
 
 def write_figures(directory, analysis):
     """
-    Write the figures of ``analysis`` into ``directory``; return their paths.
+    Write the paper's figures of ``analysis`` into ``directory``; return their paths.
 
-    The one call site of the figures (``musculo_ros.tools.figures``, wired
-    in separately): none are written yet.
+    ``potential.png``: P(theta) of the commanded tensions with theta_d, the
+    equilibria, the joint limits and the theorem's interval (the left
+    panels of the paper's simulation figures); ``motion.png``: the recorded
+    theta(t) with the model's prediction from the same start (the right
+    panels); ``rig.png``: the rig to scale at theta_d and at theta(0)
+    (fig. 1).
     """
-    return []
+    from musculo_ros.tools import figures  # matplotlib only when figures are asked for
+    potential, motion, rig = (os.path.join(directory, name) for name in FIGURE_FILES)
+    name = os.path.basename(os.path.normpath(analysis.source))
+    return [
+        figures.potential_figure(potential, analysis.geometry, analysis.tensions,
+                                 analysis.theta_d, analysis.theta_min, analysis.theta_max,
+                                 analysis.equilibria, analysis.theorem_interval,
+                                 title=f'{name}: P(theta)'),
+        figures.motion_figure(motion, analysis.t, analysis.theta, analysis.theta_d,
+                              analysis.theta_min, analysis.theta_max,
+                              model_t=analysis.model_t, model_theta=analysis.model_theta,
+                              title=f'{name}: theta(t)'),
+        figures.rig_figure(rig, analysis.geometry, analysis.theta_d, analysis.theta_start,
+                           title=f'{name}: the rig'),
+    ]
 
 
 def build_parser():
@@ -181,19 +204,19 @@ def main(argv=None):
                                joint_name=args.joint_name)
         if args.write_params is not None:
             write_parameter_file(args.write_params, analysis, args.params_file)
-        if args.out is not None:
-            write_outputs(args.out, analysis)
+        written = write_outputs(args.out, analysis) if args.out is not None else []
     except InvalidParameter as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
     if args.json:
         document = analysis.as_dict()
         document['written_params'] = args.write_params
+        document['written'] = written
         print(json.dumps(document, allow_nan=False))
     else:
         print(format_summary(analysis))
-        if args.write_params is not None:
-            print(f'  wrote {args.write_params}')
+        for path in written + ([args.write_params] if args.write_params is not None else []):
+            print(f'  wrote {path}')
     return 0
 
 

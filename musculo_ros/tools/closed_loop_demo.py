@@ -127,9 +127,40 @@ def main(argv=None):
     finally:
         observer.destroy_node()
         rclpy.try_shutdown()
+    if bags is not None:
+        failures += analyse_bags(args.cases, bags)
     print('all cases behaved as the theory predicts' if not failures
           else f'{failures} case(s) did not finish as predicted')
     return 1 if failures else 0
+
+
+def analyse_bags(cases, bags):
+    """
+    Analyse the bag of each case as ``analyze_bag`` does; print one table; return the failures.
+
+    The figures of case ``c`` go into ``bags/c-figures``. A bag that
+    cannot be analysed is a failure of the demo: the recording is part of
+    the job.
+    """
+    from musculo_ros.tools.analyze_bag import analyse_bag, format_table, write_outputs
+    analyses, labels, written, failures = [], [], [], 0
+    for case in cases:
+        name = pathlib.Path(case).stem
+        try:
+            analysis = analyse_bag(str(bags / name), params_file=case)
+            written += write_outputs(str(bags / f'{name}-figures'), analysis)
+        except InvalidParameter as error:
+            print(f'analyze_bag {bags / name}: error: {error}', flush=True)
+            failures += 1
+            continue
+        analyses.append(analysis)
+        labels.append(name)
+    if analyses:
+        print(f'\nthe recorded runs (analyze_bag {bags}/<case> --params-file <case>.yaml):')
+        print(format_table(analyses, labels))
+        print('figures and summaries:\n' + '\n'.join(f'  {path}' for path in written),
+              flush=True)
+    return failures
 
 
 def passed(result):
