@@ -66,7 +66,11 @@ def test_json_and_out_directory_hold_the_same_summary(rig_bag, config_dir, tmp_p
     document = json.loads(out)
     written = json.loads((out_dir / analyze_bag.SUMMARY_FILE).read_text())
     document.pop('written_params')
+    assert document.pop('written') == [str(out_dir / name) for name in (
+        analyze_bag.SUMMARY_FILE, *analyze_bag.FIGURE_FILES)]
     assert written == document
+    for name in analyze_bag.FIGURE_FILES:
+        assert (out_dir / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert document['verdict'] == 'converged'
     assert document['timed_from'] == 'command'
     assert 0.2 <= document['run_start_stamp_s'] <= 0.205

@@ -73,7 +73,7 @@ def test_sim_launch_file_starts_installed_executables_with_installed_config():
 
 
 def _check_recorder(nodes):
-    """The recorder starts only on ``record:=true``, and writes the bag ``bag``."""
+    """Check that the recorder starts only on ``record:=true`` and writes the bag ``bag``."""
     (recorder,) = [n for n in nodes if n['executable'].value == 'recorder']
     condition = recorder['condition']
     assert condition.func.id == 'IfCondition'
