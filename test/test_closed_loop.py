@@ -14,6 +14,7 @@ import signal
 from musculo_ros.core.model import internal_force
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.nodes import topics
+from musculo_ros.tools.analyze_bag import analyse_bag
 from musculo_ros.tools.closed_loop import (NodeProcess, ros_arguments, run_case,
                                            run_hardware_path)
 import numpy as np
@@ -28,6 +29,10 @@ from test_dynamics import step_reference
 DISCOVERY = 20.0
 RUN = 60.0
 THETA_D = math.pi / 12
+# RMS (rad) between a run recorded over CAN (counts, receive-time stamps, the
+# estimated velocity at the release) and the model re-simulated from its release:
+# 5e-4 rad measured here, on a loaded machine; with mu 30 % off it is 4e-3 rad.
+MODEL_AGREEMENT = 2e-3
 
 
 @pytest.fixture
@@ -243,8 +248,9 @@ def can_bus():
 
 def test_the_hardware_path_converges_timed_from_the_release(observer, config_dir, tmp_path,
                                                             can_bus):
-    result = run_hardware_path(observer, config_dir / 'paper_sim_stable.yaml', *can_bus,
-                               timeout=RUN, log_dir=tmp_path)
+    params = config_dir / 'paper_sim_stable.yaml'
+    result = run_hardware_path(observer, params, *can_bus, timeout=RUN, log_dir=tmp_path,
+                               record=tmp_path / 'bag', storage='sqlite3')
     assert result['finished'], result
     assert result['state'] == 'converged'
     assert result['settling_from'] == 'release'
@@ -252,7 +258,16 @@ def test_the_hardware_path_converges_timed_from_the_release(observer, config_dir
     assert abs(float(result['error'])) < 1e-3
     assert result['joint_state_publishers'] == '/encoder_driver'
     assert result['efforts'] == 0  # from the encoder: no effort
-    assert result['exit_codes'] == [0, 0, 0, 0]
+    assert result['exit_codes'] == [0, 0, 0, 0, 0]  # the recorder last
+    # The bag of the run, as a real rig's: no effort, timed from the release.
+    analysis = analyse_bag(str(tmp_path / 'bag'), params_file=str(params))
+    assert (analysis.timed_from.value, analysis.verdict.value, analysis.ended_at.value) == (
+        'release', 'converged', 'theta_d')
+    assert analysis.storage == 'sqlite3'
+    # Timed, as the monitor times it, from the first sample release_threshold
+    # (0.01 rad) away from where the link was held.
+    assert 0.01 <= abs(analysis.theta_start - analysis.config.theta0) < 0.02
+    assert analysis.model_rms < MODEL_AGREEMENT
 
 
 def test_the_hardware_path_diverges_on_the_unstable_case(observer, config_dir, tmp_path,

@@ -294,8 +294,7 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
         if record is not None:
             recorder = NodeProcess('recorder', ros_arguments(
                 output=str(record), storage=storage, use_sim_time=True), log_dir)
-            recording = observer.spin_until(lambda: observer.recorder_status is not None,
-                                            timeout, interrupted)
+            recording = _recorder_up(observer, timeout, interrupted)
         if recording:
             processes += [
                 NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
@@ -318,13 +317,7 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
                                            interrupted)
     finally:
         exit_codes = [p.stop() for p in processes]
-        if recorder is not None:
-            # What was in flight when the others stopped reaches the recorder
-            # before they have left the graph.
-            observer.spin_until(lambda: observer.remote_publishers() == ['/recorder'],
-                                SETTLE_BEFORE_RECORDER_STOP)
-            processes.append(recorder)
-            exit_codes.append(recorder.stop())
+        _stop_recorder_last(observer, recorder, processes, exit_codes)
     result = dict(observer.status or {})
     result.update(finished=finished, session=session, wall_time=time.monotonic() - start,
                   sim_time=observer.clock, exit_codes=exit_codes,
@@ -339,8 +332,24 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
 SETTLE_BEFORE_RECORDER_STOP = 5.0
 
 
+def _recorder_up(observer, timeout, interrupted):
+    return observer.spin_until(lambda: observer.recorder_status is not None, timeout,
+                               interrupted)
+
+
+def _stop_recorder_last(observer, recorder, processes, exit_codes):
+    if recorder is None:
+        return
+    # What was in flight when the others stopped reaches the recorder before
+    # they have left the graph.
+    observer.spin_until(lambda: observer.remote_publishers() == ['/recorder'],
+                        SETTLE_BEFORE_RECORDER_STOP)
+    processes.append(recorder)
+    exit_codes.append(recorder.stop())
+
+
 def run_hardware_path(observer, params_file, can_channel, can_options, timeout=60.0,
-                      log_dir=None, rate=200.0, interrupted=None):
+                      log_dir=None, rate=200.0, interrupted=None, record=None, storage='mcap'):
     """
     Run one case over the hardware path, CAN included; return what its monitor reported.
 
@@ -351,7 +360,8 @@ def run_hardware_path(observer, params_file, can_channel, can_options, timeout=6
     and the commander commands, all on wall time as on the real rig.
     Once the monitor has the command, the link is released through
     ``/sim_rig/release``, as the experimenter lets go of it; the monitor
-    must time the run from that release.
+    must time the run from that release. ``record``, ``storage``: as for
+    :func:`run_case` (on wall time, as on the rig).
     """
     from std_srvs.srv import Trigger
     session = new_session(pathlib.Path(params_file).stem + '-can')
@@ -359,21 +369,34 @@ def run_hardware_path(observer, params_file, can_channel, can_options, timeout=6
     start = time.monotonic()
     bus = {'can__interface': 'udp_multicast', 'can__channel': can_channel,
            'can__options': can_options}
-    processes = [
-        NodeProcess('sim_rig', ros_arguments(params_file, encoder_output='can',
-                                             hold_until_release=True, rate=rate, **bus), log_dir),
-        NodeProcess('encoder_driver', ros_arguments(params_file, **bus), log_dir),
-        NodeProcess('stability_monitor', ros_arguments(params_file, session=session), log_dir),
-    ]
+    processes, recorder, recording = [], None, True
     finished = released = False
     try:
-        watching = observer.spin_until(lambda: observer.status is not None
-                                       and observer.status['theta'] != 'nan', timeout,
-                                       interrupted)
+        if record is not None:
+            recorder = NodeProcess('recorder', ros_arguments(output=str(record),
+                                                             storage=storage), log_dir)
+            recording = _recorder_up(observer, timeout, interrupted)
+        if recording:
+            processes += [
+                NodeProcess('sim_rig', ros_arguments(params_file, encoder_output='can',
+                                                     hold_until_release=True, rate=rate,
+                                                     **bus), log_dir),
+                NodeProcess('encoder_driver', ros_arguments(params_file, **bus), log_dir),
+                NodeProcess('stability_monitor', ros_arguments(params_file, session=session),
+                            log_dir),
+            ]
+        watching = recording and observer.spin_until(
+            lambda: observer.status is not None and observer.status['theta'] != 'nan'
+            and (recorder is None or observer.recorded(topics.JOINT_STATES) > 0),
+            timeout, interrupted)
         if watching:
             processes.append(NodeProcess('commander', ros_arguments(params_file), log_dir))
-            commanded = observer.spin_until(lambda: observer.status.get('tensions', 'none')
-                                            != 'none', timeout, interrupted)
+            # The experimenter lets go once the command is in place, and in
+            # the bag: the recorder may discover the commander after the monitor.
+            commanded = observer.spin_until(
+                lambda: observer.status.get('tensions', 'none') != 'none'
+                and (recorder is None or observer.recorded(topics.TENSION_SETPOINTS) > 0),
+                timeout, interrupted)
             response = commanded and observer.call(Trigger, '/sim_rig/release',
                                                    Trigger.Request(), timeout,
                                                    interrupted=interrupted)
@@ -382,8 +405,10 @@ def run_hardware_path(observer, params_file, can_channel, can_options, timeout=6
                 lambda: observer.state() in VERDICTS, timeout, interrupted)
     finally:
         exit_codes = [p.stop() for p in processes]
+        _stop_recorder_last(observer, recorder, processes, exit_codes)
     result = dict(observer.status or {})
     result.update(finished=finished, released=released, session=session,
+                  bag=None if record is None else str(record),
                   wall_time=time.monotonic() - start, exit_codes=exit_codes,
                   joint_states_seen=observer.joint_states,
                   ignored_statuses=observer.ignored_statuses,
