@@ -178,3 +178,32 @@ def test_a_topic_recorded_without_its_leading_slash_is_the_same_topic(tmp_path):
     recording = read_run(bag)
     assert recording.theta.tolist() == [0.25]
     assert recording.t[0] == pytest.approx(3.000000005)
+
+
+def test_a_bag_cut_short_by_a_killed_recorder_is_read_up_to_the_cut(tmp_path):
+    # Killed, the recorder leaves no metadata.yaml and an mcap file without its
+    # summary, ending inside a chunk: the whole chunks before the cut are the run.
+    count = 20000  # several 1 MiB chunks
+    t = 0.001 * np.arange(count)
+    bag = write_joint_bag(tmp_path / 'bag', t, 0.1 + 0.01 * np.sin(t), np.cos(t),
+                          setpoints=[(0.0, (7.84, 7.03))], theta_d=[(0.0, 0.2618)])
+    (bag / 'metadata.yaml').unlink()
+    storage_file = next(bag.glob('*.mcap'))
+    data = storage_file.read_bytes()
+    storage_file.write_bytes(data[:int(len(data) * 0.7)])
+    recording = read_run(bag)
+    kept = len(recording.t)
+    assert 0.3 * count < kept < 0.7 * count
+    assert np.allclose(recording.t, t[:kept], rtol=0.0, atol=1e-9)  # stamps in whole ns
+    assert np.array_equal(recording.theta, 0.1 + 0.01 * np.sin(t[:kept]))
+    assert recording.setpoints.tolist() == [[7.84, 7.03]]
+    assert recording.storage == 'mcap'
+    assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early: ')
+
+
+def test_a_cut_too_early_to_hold_a_joint_state_is_an_error(tmp_path):
+    bag = write(tmp_path / 'bag', 'mcap')
+    (bag / 'metadata.yaml').unlink()
+    storage_file = next(bag.glob('*.mcap'))
+    storage_file.write_bytes(storage_file.read_bytes()[:200])
+    assert 'cannot be read as a rosbag2 bag' in error_of(bag)

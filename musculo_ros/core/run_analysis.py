@@ -117,6 +117,7 @@ class Recording:
     joint_name: str = 'joint1'
     source: str = ''
     storage: str = ''
+    recovered: str = ''  # why the bag was read up to where it was cut short, if it was
 
     @property
     def has_effort(self):
@@ -687,6 +688,8 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
     settings = settings or MonitorSettings.from_parameters()
     geometry, dynamics = config.geometry, config.dynamics
     theta_d, theta_d_source, schedule, command_start, notes = command_of(recording, config)
+    if recording.recovered:
+        notes.insert(0, f'the bag was cut short ({recording.recovered})')
     if not dynamics.theta_min < theta_d < dynamics.theta_max:
         raise InvalidParameter('theta_d', f'{theta_d:.6g} rad from {theta_d_source} lies '
                                           'outside the joint range of the parameters')

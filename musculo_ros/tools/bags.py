@@ -55,49 +55,27 @@ def read_run(path, joint_name='joint1'):
     a non-finite angle or velocity for it, are skipped (as the monitor
     drops them); an effort that is absent or not finite is NaN.
     """
-    from rosbags.highlevel import AnyReader
-
     bag = pathlib.Path(path)
     if not bag.exists():
         raise InvalidParameter(str(path), 'no such file or directory')
-    joints = []
-    setpoints = []
-    targets = []
-    names_seen = set()
+    contents = _Contents(joint_name)
+    recovered = ''
     try:
-        with AnyReader([bag], default_typestore=_typestore()) as reader:
-            storage = _storage_of(reader)
-            wanted = [c for c in reader.connections if _topic(c) in MESSAGE_TYPES]
-            if not any(_topic(c) == JOINT_STATES for c in wanted):
-                topics = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
-                raise InvalidParameter(str(path),
-                                       f'has no {JOINT_STATES} topic (topics: {topics})')
-            for connection in wanted:
-                if connection.msgtype != MESSAGE_TYPES[_topic(connection)]:
-                    raise InvalidParameter(
-                        str(path), f'{connection.topic} is {connection.msgtype}, expected '
-                                   f'{MESSAGE_TYPES[_topic(connection)]}')
-            for connection, received, raw in reader.messages(connections=wanted):
-                message = reader.deserialize(raw, connection.msgtype)
-                received = received * 1e-9
-                topic = _topic(connection)
-                if topic == JOINT_STATES:
-                    names_seen.update(message.name)
-                    sample = _joint_sample(message, joint_name)
-                    if sample is not None:
-                        joints.append((received,) + sample)
-                elif topic == TENSION_SETPOINTS:
-                    data = np.asarray(message.data, dtype=float)
-                    # Setpoints the rig would drop (wrong length, NaN, negative) never acted.
-                    if data.size == 2 and np.all(np.isfinite(data)) and np.all(data >= 0.0):
-                        setpoints.append((received, data[0], data[1]))
-                elif math.isfinite(message.data):
-                    targets.append((received, float(message.data)))
+        storage = _read_bag(bag, contents)
     except InvalidParameter:
         raise
     except Exception as error:  # noqa: B902 - a corrupt bag fails anywhere inside rosbags
         reason = ' '.join(str(error).split()) or type(error).__name__
-        raise InvalidParameter(str(path), f'cannot be read as a rosbag2 bag: {reason}') from None
+        # A recorder that was killed (or lost its power) leaves an mcap file
+        # without its summary, and no metadata.yaml: read what it holds.
+        contents = _Contents(joint_name)
+        recovered = _read_cut_short_mcap(bag, contents)
+        if not recovered:
+            raise InvalidParameter(str(path),
+                                   f'cannot be read as a rosbag2 bag: {reason}') from None
+        storage = 'mcap'
+    joints, setpoints, targets, names_seen = (contents.joints, contents.setpoints,
+                                              contents.targets, contents.names_seen)
     if not joints:
         raise InvalidParameter(
             str(path), f'{JOINT_STATES} has no valid sample of joint {joint_name!r} '
@@ -112,7 +90,111 @@ def read_run(path, joint_name='joint1'):
         received=joints[:, 0], setpoint_received=setpoints[:, 0],
         setpoints=setpoints[:, 1:], theta_d_received=targets[:, 0],
         theta_d_values=targets[:, 1], joint_name=joint_name, source=str(path),
-        storage=storage)
+        storage=storage, recovered=recovered)
+
+
+class _Contents:
+    """What :func:`read_run` keeps of the messages of a bag, as they are read."""
+
+    def __init__(self, joint_name):
+        self.joint_name = joint_name
+        self.joints, self.setpoints, self.targets = [], [], []
+        self.names_seen = set()
+        self.messages = 0
+
+    def add(self, topic, received_ns, message):
+        """Keep one deserialised message of ``topic`` received at ``received_ns``."""
+        self.messages += 1
+        received = received_ns * 1e-9
+        if topic == JOINT_STATES:
+            self.names_seen.update(message.name)
+            sample = _joint_sample(message, self.joint_name)
+            if sample is not None:
+                self.joints.append((received,) + sample)
+        elif topic == TENSION_SETPOINTS:
+            data = np.asarray(message.data, dtype=float)
+            # Setpoints the rig would drop (wrong length, NaN, negative) never acted.
+            if data.size == 2 and np.all(np.isfinite(data)) and np.all(data >= 0.0):
+                self.setpoints.append((received, data[0], data[1]))
+        elif math.isfinite(message.data):
+            self.targets.append((received, float(message.data)))
+
+
+def _check_types(path, topics_and_types):
+    topics = {topic for topic, _ in topics_and_types}
+    if JOINT_STATES not in topics:
+        raise InvalidParameter(str(path), f'has no {JOINT_STATES} topic (topics: '
+                                          f'{", ".join(sorted(topics)) or "none"})')
+    for topic, message_type in topics_and_types:
+        _check_type(path, topic, message_type)
+
+
+def _check_type(path, topic, message_type):
+    if topic in MESSAGE_TYPES and message_type != MESSAGE_TYPES[topic]:
+        raise InvalidParameter(str(path), f'{topic} is {message_type}, expected '
+                                          f'{MESSAGE_TYPES[topic]}')
+
+
+def _read_bag(bag, contents):
+    """Read a complete bag into ``contents``; return its storage plugin's name."""
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag], default_typestore=_typestore()) as reader:
+        storage = _storage_of(reader)
+        _check_types(bag, [(_topic(c), c.msgtype) for c in reader.connections])
+        wanted = [c for c in reader.connections if _topic(c) in MESSAGE_TYPES]
+        for connection, received, raw in reader.messages(connections=wanted):
+            contents.add(_topic(connection), received,
+                         reader.deserialize(raw, connection.msgtype))
+    return storage
+
+
+def _read_cut_short_mcap(bag, contents):
+    """
+    Read the messages of an mcap file that ends early into ``contents``.
+
+    Returns why the bag needed it (empty if it is no such bag, or holds no
+    joint state). The file is read record by record from its start, up to
+    the first record that is incomplete: what a recorder wrote before it
+    died, whole chunks of it (rosbag2 and rosbags write 1 MiB chunks).
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    files = [bag] if bag.is_file() else sorted(bag.glob('*.mcap'))
+    if len(files) != 1 or (bag.is_dir() and (bag / 'metadata.yaml').is_file()
+                           and not _mcap_is_cut_short(files[0])):
+        return ''
+    typestore = _typestore()
+    schemas, channels = {}, {}
+    reason = 'no metadata.yaml' if bag.is_dir() and not (bag / 'metadata.yaml').exists() else ''
+    try:
+        with open(files[0], 'rb') as stream:
+            for record in StreamReader(stream).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = ('/' + record.topic.lstrip('/'),
+                                           schemas.get(record.schema_id, ''))
+                    _check_type(bag, *channels[record.id])
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    topic, message_type = channels[record.channel_id]
+                    if topic in MESSAGE_TYPES:
+                        contents.add(topic, record.log_time,
+                                     typestore.deserialize_cdr(record.data, message_type))
+    except InvalidParameter:
+        raise
+    except Exception:  # noqa: B902 - the cut: the first incomplete record
+        reason = ', '.join(filter(None, (reason, 'the mcap file ends early')))
+    if not contents.joints or not reason:
+        return ''
+    return f'{reason}: {contents.messages} messages read up to the cut'
+
+
+def _mcap_is_cut_short(path):
+    with open(path, 'rb') as stream:
+        stream.seek(0, 2)
+        size = stream.tell()
+        stream.seek(max(0, size - 8))
+        return stream.read(8) != b'\x89MCAP0\r\n'
 
 
 def _topic(connection):
