@@ -52,6 +52,7 @@ bench: build
 	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} \
 	    python bench/bench_encoder_driver.py
 	$(IN_INSTALL) python bench/bench_batch.py
+	$(IN_INSTALL) python bench/bench_mujoco.py
 	$(IN_INSTALL) python bench/readme_tables.py
 
 # Not part of `make test`: the demo and the DDS tests many times, alone and beside

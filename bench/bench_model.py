@@ -27,6 +27,9 @@ from results import DEFAULT_PATH, write_section
 REPEATS = 5  # best of, for every figure but analyse()
 ANALYSE_REPEATS = 20
 ANGLES = 1_000_000
+# The scalar baseline: the same functions called one angle at a time (the path
+# PenalisedRig takes), on this many of the angles, scaled to ANGLES.
+SCALAR_ANGLES = 10_000
 
 
 def best_of(repeats, function):
@@ -48,7 +51,8 @@ def main(argv=None):
     section = {'machine': machine_info(), 'date': utc_now(),
                'load_average_at_start': load_average(),
                'settings': {'repeats': REPEATS, 'analyse_repeats': ANALYSE_REPEATS,
-                            'angles': ANGLES, 'case': 'the parameter defaults',
+                            'angles': ANGLES, 'scalar_angles': SCALAR_ANGLES,
+                            'case': 'the parameter defaults',
                             'stability_report_params_file': 'config/paper_rig_stable.yaml'}}
     wall, snapshot = time.monotonic(), process_cpu_seconds()
     config = config_from_parameters({})
@@ -57,6 +61,12 @@ def main(argv=None):
     jac = best_of(REPEATS, lambda: config.geometry.moment_arms(theta))
     curvature = best_of(REPEATS, lambda: stiffness(config.geometry, theta, forces))
     both = best_of(REPEATS, lambda: config.geometry.segment_length_derivatives(theta))
+    scale = ANGLES / SCALAR_ANGLES
+    few = [float(angle) for angle in theta[::ANGLES // SCALAR_ANGLES]]
+    jac_scalar = scale * best_of(
+        REPEATS, lambda: [config.geometry.moment_arms(angle) for angle in few])
+    curvature_scalar = scale * best_of(
+        REPEATS, lambda: [stiffness(config.geometry, angle, forces) for angle in few])
     analysis = best_of(ANALYSE_REPEATS, lambda: analyse(config))
     params = os.path.join(os.path.dirname(__file__), '..', 'config', 'paper_rig_stable.yaml')
     report = best_of(REPEATS, lambda: subprocess.run(
@@ -68,12 +78,18 @@ def main(argv=None):
     print(f'J(theta) on 10^6 angles            {jac * 1e3:8.1f} ms')
     print(f"P''(theta) on 10^6 angles          {curvature * 1e3:8.1f} ms")
     print(f'q, dq, d2q (4 segments) on 10^6     {both * 1e3:8.1f} ms')
+    print(f'J(theta), one angle at a time, scaled {jac_scalar * 1e3:8.0f} ms '
+          f'({jac_scalar / jac:.0f}x the vectorised)')
+    print(f"P''(theta), one angle at a time, scaled {curvature_scalar * 1e3:6.0f} ms "
+          f'({curvature_scalar / curvature:.0f}x the vectorised)')
     print(f'analyse() one case, with stable set {analysis * 1e3:8.1f} ms')
     print(f'stability_report process, end to end {report * 1e3:7.1f} ms')
     section.update({
         'jacobian_1e6_ms': jac * 1e3,
         'stiffness_1e6_ms': curvature * 1e3,
         'segment_length_derivatives_1e6_ms': both * 1e3,
+        'jacobian_scalar_loop_1e6_ms_scaled': jac_scalar * 1e3,
+        'stiffness_scalar_loop_1e6_ms_scaled': curvature_scalar * 1e3,
         'analyse_one_case_ms': analysis * 1e3,
         'stability_report_process_ms': report * 1e3,
         # CPU time of the other processes meanwhile: was the machine quiet?

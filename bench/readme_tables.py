@@ -104,7 +104,14 @@ def model_table(section):
         f'{number(section["analyse_one_case_ms"], 2)} ms |',
         f'| `stability_report` process, start-up included | '
         f'{number(section["stability_report_process_ms"] * 1e-3, 2)} s |',
-    ]
+    ] + [
+        f'| {what} on 10⁶ angles, one angle at a time (timed on '
+        f'{settings["scalar_angles"]}, scaled) | {number(section[key] * 1e-3)} s: '
+        f'{number(section[key] / section[vectorised])}x the vectorised |'
+        for what, key, vectorised in (
+            ('`J(θ)`', 'jacobian_scalar_loop_1e6_ms_scaled', 'jacobian_1e6_ms'),
+            ("`P''(θ)`", 'stiffness_scalar_loop_1e6_ms_scaled', 'stiffness_1e6_ms'))
+        if key in section]
 
 
 def sim_rig_table(section):
@@ -265,9 +272,77 @@ def batch_table(section):
     return rows
 
 
+def mujoco_table(section):
+    """Return the lines of the MuJoCo and one-trajectory table."""
+    settings, batch = section['settings'], section['integrate_many']
+    times = ', '.join(f'{t:g}' for t in settings['checkpoints_s'])
+    criteria = {'end_state': f'end state at {settings["t_end_s"]:g} s',
+                'checkpoints': f'states at {times} s'}
+    rows = [
+        f'`bench/bench_mujoco.py` (bench_batch\'s grid, {settings["trajectories"]} initial '
+        f'states of `{settings["case"]}`, {settings["t_end_s"]:g} s each, against MuJoCo '
+        f'{settings["mujoco"]} (`core/mujoco_rig.py`) run with `mujoco.rollout` on '
+        f'{settings["threads"]} threads; each method at its loosest step or tolerance whose '
+        f'states stay within {settings["accuracy_rad"]:g} rad of the reference '
+        f'({settings["reference"]}) on a random sample of {settings["sample"]} trajectories, '
+        'by two criteria; MuJoCo timed on that sample and scaled to the grid, '
+        f'`integrate_many` timed on the whole grid, once) on {machine_line(section)}:',
+        '',
+        '| criterion | method | step or rtol | grid time | max error (end / checkpoints) |',
+        '|---|---|---|---|---|',
+    ]
+    for criterion, title in criteria.items():
+        if criterion in batch:
+            row = batch[criterion]
+            rows.append(f'| {title} | `integrate_many` | rtol {row["rtol"]:g} | '
+                        f'{number(row["grid_seconds"])} s | {row["end_error_rad"]:.1e} / '
+                        f'{row["checkpoint_error_rad"]:.1e} rad |')
+        for integrator, found in section['mujoco'].items():
+            row = found[criterion]
+            if row is None:
+                rows.append(f'| {title} | MuJoCo {integrator} | none of the steps tried | | |')
+                continue
+            rows.append(f'| {title} | MuJoCo {integrator} | {row["step_s"]:g} s | '
+                        f'{number(row["grid_seconds_scaled"])} s (scaled) | '
+                        f'{row["end_error_rad"]:.1e} / {row["checkpoint_error_rad"]:.1e} rad |')
+    rows.append('')
+    rows += [f'`integrate_many` against the faster MuJoCo integrator, {criteria[name]}: '
+             f'{number(ratio)}x faster.' for name, ratio in
+             section['speedup_against_best_mujoco'].items()]
+    default = section['default_equality']
+    rows += ['', "The soft equality φ = θ/2: with MuJoCo's default settings (solref 0.02 s, "
+                 f'solimp 0.9 0.95) at {default["step_s"]:g} s, RK4, |φ − θ/2| reaches '
+                 f'{default["equality_violation_rad"]:.1e} rad and θ is off by '
+                 f'{default["checkpoint_error_rad"]:.1e} rad; with the model'
+                 + "'s (time constant "
+                 'two steps, impedance 0.9999) at the same step, |φ − θ/2| stays below '
+                 + ', '.join(f'{row["equality_violation_rad"]:.1e} rad ({name})'
+                             for name, row in _steps_of(section, default['step_s']))
+                 + '.']
+    single = section['one_trajectory']
+    rows += ['', 'One trajectory (fig:sim1, θ(0) = π/18 at rest, 10 s), at the loosest rtol '
+                 f'whose states at the checkpoints are within {settings["accuracy_rad"]:g} rad, '
+                 'best of 5:', '',
+             '| method | rtol | time | max error at the checkpoints |', '|---|---|---|---|']
+    fastest = min(row['seconds'] for row in single.values()) if single else None
+    for name, row in single.items():
+        rows.append(f'| {name} | {row["rtol"]:g} | {number(row["seconds"] * 1e3)} ms '
+                    f'({number(row["seconds"] / fastest)}x the fastest) | '
+                    f'{row["checkpoint_error_rad"]:.1e} rad |')
+    return rows
+
+
+def _steps_of(section, step):
+    """Yield (integrator, tried row) of every MuJoCo integrator tried at ``step``."""
+    for integrator, found in section['mujoco'].items():
+        for row in found['tried']:
+            if row['step_s'] == step:
+                yield integrator, row
+
+
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
           ('closed_loop_load', load_table), ('encoder_driver', encoder_table),
-          ('batch', batch_table))
+          ('batch', batch_table), ('mujoco', mujoco_table))
 
 
 def main(argv=None):
