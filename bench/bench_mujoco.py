@@ -1,7 +1,7 @@
 """
 The package's integrators against MuJoCo and scipy, at equal accuracy.
 
-    python bench/bench_mujoco.py [--sample 6] [--results bench/results.json]
+    python bench/bench_mujoco.py [--sample 4] [--results bench/results.json]
 
 Run inside the install tree. Three parts, all on the stable simulation
 case (``config/paper_sim_stable.yaml``) under the commanded tensions:
@@ -13,7 +13,8 @@ case (``config/paper_sim_stable.yaml``) under the commanded tensions:
   tendons, the penalty of eq:peq as clamped affine actuators), RK4 and
   implicitfast, run with ``mujoco.rollout`` on two threads. For each
   integrator: the largest of :data:`STEPS` whose states stay within
-  1e-5 rad of the reference on a random sample of the grid, timed on that
+  1e-5 rad of the reference on a sample of the grid (its four corners, the
+  fastest starts at the joint limits, and a random draw), timed on that
   sample and scaled to the grid (said so in the output), against
   :func:`~musculo_ros.core.batch.integrate_many` timed on the whole grid at
   its loosest rtol of equal accuracy. Two accuracy criteria, both reported:
@@ -85,7 +86,10 @@ def _errors(theta, reference):
 
 def _mujoco_run(config, tensions, theta0, omega0, timestep, integrator, **equality):
     """
-    Roll the sample out in MuJoCo; return checkpoints, (wall, CPU) s and equality violation.
+    Roll the sample out in MuJoCo; return checkpoints, (wall, CPU) s, equality violation.
+
+    The violation is None if MuJoCo found the simulation unstable (it then
+    resets the state and goes on, so that the end state may look fine).
 
     Only the rollout calls are timed; the CPU time is this process's, all
     threads. The rollout records every step's state, so it is called in
@@ -101,7 +105,7 @@ def _mujoco_run(config, tensions, theta0, omega0, timestep, integrator, **equali
     state[:, 3:5] = mujoco_rig.joint_velocities(omega0)
     datas = [mujoco.MjData(model) for _ in range(THREADS)]
     buffers = {}
-    checkpoints, violation, seconds, cpu, done = [], 0.0, 0.0, 0.0, 0
+    checkpoints, violation, seconds, cpu, done, unstable = [], 0.0, 0.0, 0.0, 0, False
     with rollout.Rollout(nthread=THREADS) as pool:
         for t in CHECKPOINTS:
             target = round(t / timestep)
@@ -119,10 +123,14 @@ def _mujoco_run(config, tensions, theta0, omega0, timestep, integrator, **equali
                 seconds += time.perf_counter() - start
                 cpu += time.process_time() - start_cpu
                 violation = max(violation, float(np.abs(out[:, :, 1] - out[:, :, 2] / 2).max()))
+                # MuJoCo warns and resets a simulation that blows up; the
+                # warning counters start again at every rollout call.
+                unstable = unstable or not np.all(np.isfinite(out)) or any(
+                    data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number for data in datas)
                 state = out[:, -1].copy()
                 done += steps
             checkpoints.append(state[:, 2].copy())
-    return np.array(checkpoints).T, (seconds, cpu), violation
+    return np.array(checkpoints).T, (seconds, cpu), None if unstable else violation
 
 
 def _mujoco_rows(config, tensions, theta0, omega0, reference, grid_size):
@@ -134,14 +142,18 @@ def _mujoco_rows(config, tensions, theta0, omega0, reference, grid_size):
             theta, (seconds, cpu), violation = _mujoco_run(config, tensions, theta0, omega0,
                                                            timestep, integrator)
             end, along = _errors(theta, reference)
-            tried.append({'step_s': timestep, 'end_error_rad': end,
+            if violation is None:  # blew up and was reset: no accuracy to speak of
+                end = along = math.inf
+            tried.append({'step_s': timestep, 'unstable': violation is None,
+                          'end_error_rad': end,
                           'checkpoint_error_rad': along,
                           'equality_violation_rad': violation,
                           'sample_seconds': seconds,
                           'grid_seconds_scaled': seconds * grid_size / len(theta0),
                           'grid_cpu_seconds_scaled': cpu * grid_size / len(theta0)})
+            held = 'unstable' if violation is None else f'<= {violation:.1e} rad'
             print(f'MuJoCo {integrator} step {timestep:g} s: end error {end:.1e} rad, '
-                  f'checkpoints {along:.1e} rad, |phi - theta/2| <= {violation:.1e} rad, '
+                  f'checkpoints {along:.1e} rad, |phi - theta/2| {held}, '
                   f'{seconds:.2f} s ({cpu:.2f} CPU s) for {len(theta0)}', flush=True)
             if along <= ACCURACY:
                 break
@@ -236,8 +248,9 @@ def _one_trajectory(config, tensions):
 def main(argv=None):
     """Run the benchmark, print its figures and write them; return the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--sample', type=int, default=6,
-                        help='trajectories of the grid run in MuJoCo and checked')
+    parser.add_argument('--sample', type=int, default=4,
+                        help='random trajectories of the grid run in MuJoCo and checked, '
+                             'besides its four corners')
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
@@ -249,7 +262,12 @@ def main(argv=None):
     theta, omega = theta.ravel(), omega.ravel()
     date, load, wall_cpu = utc_now(), load_average(), process_cpu_seconds()
     wall = time.monotonic()
-    sample = np.random.default_rng(SAMPLE_SEED).choice(theta.size, args.sample, replace=False)
+    # The four corners of the grid (the fastest starts at the joint limits: the
+    # deepest into the stiff penalty) and a random draw of the rest.
+    corners = np.array([0, GRID - 1, GRID * (GRID - 1), GRID * GRID - 1])
+    others = np.setdiff1d(np.arange(theta.size), corners)
+    sample = np.concatenate([corners, np.random.default_rng(SAMPLE_SEED).choice(
+        others, args.sample, replace=False)])
     reference = _reference(config, tensions, theta[sample], omega[sample])
     mujoco_rows = _mujoco_rows(config, tensions, theta[sample], omega[sample], reference,
                                theta.size)
@@ -261,7 +279,8 @@ def main(argv=None):
     default_end, default_along = _errors(default_theta, reference)
     print(f'MuJoCo RK4, default equality settings, step {chosen["step_s"]:g} s: end error '
           f'{default_end:.1e} rad, checkpoints {default_along:.1e} rad, |phi - theta/2| <= '
-          f'{default_violation:.1e} rad', flush=True)
+          f'{default_violation if default_violation is not None else math.inf:.1e} rad',
+          flush=True)
     batch_rows = _batch_rows(config, tensions, theta, omega, sample, reference)
     ratios, cpu_ratios = {}, {}
     for criterion in ('end_state', 'checkpoints'):
@@ -277,7 +296,8 @@ def main(argv=None):
     section = {
         'machine': machine_info(), 'date': date, 'load_average_at_start': load,
         'settings': {'grid': GRID, 'trajectories': int(theta.size), 't_end_s': T_END,
-                     'omega_max_rad_s': OMEGA_MAX, 'sample': args.sample,
+                     'omega_max_rad_s': OMEGA_MAX, 'sample': int(sample.size),
+                     'sample_random': args.sample, 'sample_corners': int(corners.size),
                      'case': 'config/paper_sim_stable.yaml', 'accuracy_rad': ACCURACY,
                      'checkpoints_s': CHECKPOINTS, 'steps_s': STEPS, 'threads': THREADS,
                      'mujoco': mujoco.__version__,

@@ -14,6 +14,7 @@ reads the file.
 """
 
 import argparse
+import math
 import sys
 
 from results import DEFAULT_PATH, read_results
@@ -284,7 +285,8 @@ def mujoco_table(section):
         f'{settings["mujoco"]} (`core/mujoco_rig.py`) run with `mujoco.rollout` on '
         f'{settings["threads"]} threads; each method at its loosest step or tolerance whose '
         f'states stay within {settings["accuracy_rad"]:g} rad of the reference '
-        f'({settings["reference"]}) on a random sample of {settings["sample"]} trajectories, '
+        f'({settings["reference"]}) on {settings["sample"]} trajectories (the grid\'s four '
+        f'corners and {settings["sample_random"]} at random), '
         'by two criteria; MuJoCo timed on that sample and scaled to the grid, '
         f'`integrate_many` timed on the whole grid, once) on {machine_line(section)}:',
         '',
@@ -316,7 +318,7 @@ def mujoco_table(section):
                  f'{default["checkpoint_error_rad"]:.1e} rad; with the model'
                  + "'s (time constant "
                  'two steps, impedance 0.9999) at the same step, |φ − θ/2| stays below '
-                 + ', '.join(f'{row["equality_violation_rad"]:.1e} rad ({name})'
+                 + ', '.join(f'{row["equality_violation_rad"] or math.inf:.1e} rad ({name})'
                              for name, row in _steps_of(section, default['step_s']))
                  + '.']
     single = section['one_trajectory']

@@ -19,13 +19,14 @@ import pytest
 ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
                'builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs', 'std_srvs')
 CORE_MODULES = ('basin', 'batch', 'config', 'convergence', 'dynamics', 'encoder', 'errors',
-                'model', 'monitor_rules', 'penalty_limit', 'ramp', 'stability')
+                'model', 'monitor_rules', 'mujoco_rig', 'penalty_limit', 'ramp', 'stability')
 CAN_MODULES = ('bus', 'cia406', 'protocols', 'sim_encoder')
 NODE_MODULES = ('commander', 'encoder_driver', 'entry_points', 'node_support', 'shutdown',
                 'sim_rig', 'stability_monitor', 'topics')
 TOOL_MODULES = ('basin_map', 'closed_loop', 'closed_loop_demo', 'stability_report')
 TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
-                       'monitor_rules', 'ramp', 'encoder', 'batch', 'basin', 'penalty_limit')
+                       'monitor_rules', 'ramp', 'encoder', 'batch', 'basin', 'penalty_limit',
+                       'mujoco_rig')
 
 # Run in a fresh interpreter: make the ROS stack unimportable, import every
 # module of musculo_ros.core, then show that the block works on the nodes.
