@@ -123,10 +123,11 @@ def _mujoco_run(config, tensions, theta0, omega0, timestep, integrator, **equali
                 seconds += time.perf_counter() - start
                 cpu += time.process_time() - start_cpu
                 violation = max(violation, float(np.abs(out[:, :, 1] - out[:, :, 2] / 2).max()))
-                # MuJoCo warns and resets a simulation that blows up; the
-                # warning counters start again at every rollout call.
-                unstable = unstable or not np.all(np.isfinite(out)) or any(
-                    data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number for data in datas)
+                # MuJoCo warns and resets a simulation that blows up (its
+                # warning counters do not survive the rollout): the reset
+                # shows as a clock that went back to zero.
+                unstable = unstable or not np.allclose(out[:, -1, 0], (done + steps) * timestep,
+                                                       rtol=1e-9, atol=0.5 * timestep)
                 state = out[:, -1].copy()
                 done += steps
             checkpoints.append(state[:, 2].copy())
