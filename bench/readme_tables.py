@@ -297,7 +297,8 @@ def mujoco_table(section):
         if criterion in batch:
             row = batch[criterion]
             rows.append(f'| {title} | `integrate_many` | rtol {row["rtol"]:g} | '
-                        f'{number(row["grid_seconds"])} s | {row["end_error_rad"]:.1e} / '
+                        f'{number(row["grid_seconds"])} s ({number(row["grid_cpu_seconds"])} '
+                        f'CPU s) | {row["end_error_rad"]:.1e} / '
                         f'{row["checkpoint_error_rad"]:.1e} rad |')
         for integrator, found in section['mujoco'].items():
             row = found[criterion]
@@ -305,11 +306,14 @@ def mujoco_table(section):
                 rows.append(f'| {title} | MuJoCo {integrator} | none of the steps tried | | |')
                 continue
             rows.append(f'| {title} | MuJoCo {integrator} | {row["step_s"]:g} s | '
-                        f'{number(row["grid_seconds_scaled"])} s (scaled) | '
+                        f'{number(row["grid_seconds_scaled"])} s '
+                        f'({number(row["grid_cpu_seconds_scaled"])} CPU s), scaled | '
                         f'{row["end_error_rad"]:.1e} / {row["checkpoint_error_rad"]:.1e} rad |')
     rows.append('')
+    cpu_ratios = section.get('speedup_against_best_mujoco_cpu_time', {})
     rows += [f'`integrate_many` against the faster MuJoCo integrator, {criteria[name]}: '
-             f'{number(ratio)}x faster.' for name, ratio in
+             f'{number(ratio)}x faster in wall time, '
+             f'{number(cpu_ratios.get(name))}x in CPU time.' for name, ratio in
              section['speedup_against_best_mujoco'].items()]
     default = section['default_equality']
     rows += ['', "The soft equality φ = θ/2: with MuJoCo's default settings (solref 0.02 s, "
