@@ -29,6 +29,9 @@ REPEATS = 5  # best of, for every figure but analyse()
 ANALYSE_REPEATS = 20
 ANGLES = 1_000_000
 MAP_GRID = (400, 400)  # stability_map's default: theta_d by swept values
+# The scalar baseline: the same functions called one angle at a time (the path
+# PenalisedRig takes), on this many of the angles, scaled to ANGLES.
+SCALAR_ANGLES = 10_000
 
 
 def best_of(repeats, function):
@@ -50,7 +53,8 @@ def main(argv=None):
     section = {'machine': machine_info(), 'date': utc_now(),
                'load_average_at_start': load_average(),
                'settings': {'repeats': REPEATS, 'analyse_repeats': ANALYSE_REPEATS,
-                            'angles': ANGLES, 'case': 'the parameter defaults',
+                            'angles': ANGLES, 'scalar_angles': SCALAR_ANGLES,
+                            'case': 'the parameter defaults',
                             'stability_report_params_file': 'config/paper_rig_stable.yaml',
                             'design_map': 'd1,d2 over [0.005, 0.4] m', 'map_grid': MAP_GRID}}
     wall, snapshot = time.monotonic(), process_cpu_seconds()
@@ -60,6 +64,12 @@ def main(argv=None):
     jac = best_of(REPEATS, lambda: config.geometry.moment_arms(theta))
     curvature = best_of(REPEATS, lambda: stiffness(config.geometry, theta, forces))
     both = best_of(REPEATS, lambda: config.geometry.segment_length_derivatives(theta))
+    scale = ANGLES / SCALAR_ANGLES
+    few = [float(angle) for angle in theta[::ANGLES // SCALAR_ANGLES]]
+    jac_scalar = scale * best_of(
+        REPEATS, lambda: [config.geometry.moment_arms(angle) for angle in few])
+    curvature_scalar = scale * best_of(
+        REPEATS, lambda: [stiffness(config.geometry, angle, forces) for angle in few])
     analysis = best_of(ANALYSE_REPEATS, lambda: analyse(config))
     map_values = np.linspace(0.005, 0.4, MAP_GRID[1])
     map_angles = joint_range_angles(config.dynamics, MAP_GRID[0])
@@ -75,6 +85,10 @@ def main(argv=None):
     print(f'J(theta) on 10^6 angles            {jac * 1e3:8.1f} ms')
     print(f"P''(theta) on 10^6 angles          {curvature * 1e3:8.1f} ms")
     print(f'q, dq, d2q (4 segments) on 10^6     {both * 1e3:8.1f} ms')
+    print(f'J(theta), one angle at a time, scaled {jac_scalar * 1e3:8.0f} ms '
+          f'({jac_scalar / jac:.0f}x the vectorised)')
+    print(f"P''(theta), one angle at a time, scaled {curvature_scalar * 1e3:6.0f} ms "
+          f'({curvature_scalar / curvature:.0f}x the vectorised)')
     print(f'analyse() one case, with stable set {analysis * 1e3:8.1f} ms')
     print(f'stability_report process, end to end {report * 1e3:7.1f} ms')
     print(f'design_map() 400 x 400 (d1,d2)      {stability_map * 1e3:8.1f} ms')
@@ -82,6 +96,8 @@ def main(argv=None):
         'jacobian_1e6_ms': jac * 1e3,
         'stiffness_1e6_ms': curvature * 1e3,
         'segment_length_derivatives_1e6_ms': both * 1e3,
+        'jacobian_scalar_loop_1e6_ms_scaled': jac_scalar * 1e3,
+        'stiffness_scalar_loop_1e6_ms_scaled': curvature_scalar * 1e3,
         'analyse_one_case_ms': analysis * 1e3,
         'stability_report_process_ms': report * 1e3,
         'design_map_400x400_ms': stability_map * 1e3,

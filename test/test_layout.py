@@ -19,8 +19,8 @@ import pytest
 ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
                'builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs', 'std_srvs')
 CORE_MODULES = ('basin', 'batch', 'config', 'convergence', 'design_map', 'dynamics', 'encoder',
-                'errors', 'model', 'monitor_rules', 'penalty_limit', 'ramp', 'recording',
-                'rig_layout', 'run_analysis', 'stability')
+                'errors', 'model', 'monitor_rules', 'mujoco_rig', 'penalty_limit', 'ramp',
+                'recording', 'rig_layout', 'run_analysis', 'stability')
 CAN_MODULES = ('bus', 'cia406', 'protocols', 'sim_encoder')
 NODE_MODULES = ('commander', 'encoder_driver', 'entry_points', 'node_support', 'recorder',
                 'shutdown', 'sim_rig', 'stability_monitor', 'topics')
@@ -28,7 +28,7 @@ TOOL_MODULES = ('analyze_bag', 'bags', 'basin_map', 'closed_loop', 'closed_loop_
                 'stability_map', 'stability_report')
 TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
                        'monitor_rules', 'ramp', 'encoder', 'batch', 'basin', 'penalty_limit',
-                       'recording', 'rig_layout', 'design_map', 'run_analysis')
+                       'recording', 'rig_layout', 'design_map', 'run_analysis', 'mujoco_rig')
 
 # Run in a fresh interpreter: make the ROS stack unimportable, import every
 # module of musculo_ros.core, then show that the block works on the nodes.
