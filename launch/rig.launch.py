@@ -49,7 +49,9 @@ def generate_launch_description():
                               description='directory of the bag (empty: rosbag2_<date>-<time>)'),
         Node(package='musculo_ros', executable='recorder', name='recorder', output='screen',
              condition=IfCondition(LaunchConfiguration('record')),
-             parameters=[{'output': LaunchConfiguration('bag')}]),
+             # A string whatever it reads like: '' (the default name), 1, 2026_12_13.
+             parameters=[{'output': ParameterValue(LaunchConfiguration('bag'),
+                                                   value_type=str)}]),
         # A managed node: with autostart it configures and activates itself.
         LifecycleNode(package='musculo_ros', executable='encoder_driver', name='encoder_driver',
                       namespace='', output='screen',

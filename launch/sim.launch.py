@@ -42,7 +42,9 @@ def generate_launch_description():
                               description='directory of the bag (empty: rosbag2_<date>-<time>)'),
         Node(package='musculo_ros', executable='recorder', name='recorder', output='screen',
              condition=IfCondition(LaunchConfiguration('record')),
-             parameters=[{'output': LaunchConfiguration('bag'), 'use_sim_time': sim_time}]),
+             # A string whatever it reads like: '' (the default name), 1, 2026_12_13.
+             parameters=[{'output': ParameterValue(LaunchConfiguration('bag'), value_type=str),
+                          'use_sim_time': sim_time}]),
         Node(package='musculo_ros', executable='sim_rig', name='sim_rig', output='screen',
              parameters=[params_file, {'publish_clock': sim_time}]),
         Node(package='musculo_ros', executable='commander', name='commander', output='screen',

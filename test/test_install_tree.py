@@ -78,7 +78,9 @@ def _check_recorder(nodes):
     condition = recorder['condition']
     assert condition.func.id == 'IfCondition'
     assert ast.unparse(condition.args[0]) == "LaunchConfiguration('record')"
-    assert "'output': LaunchConfiguration('bag')" in ast.unparse(recorder['parameters'])
+    # As a string: launch_ros would read bag:=1 as an integer and '' as nothing.
+    assert ("'output': ParameterValue(LaunchConfiguration('bag'), value_type=str)"
+            in ast.unparse(recorder['parameters']))
     for other in nodes:
         assert other is recorder or 'condition' not in other
 

@@ -8,10 +8,12 @@ SIGINT in the middle of a run.
 """
 
 import random
+import resource
 import signal
+import subprocess
 import time
 
-from conftest import DEADLINE
+from conftest import DEADLINE, executable
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.recorder import Recorder
@@ -26,6 +28,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+# The recorder's own status goes to /diagnostics: leave it out where counts matter.
+WITHOUT_DIAGNOSTICS = ['/joint_states', '/tension_setpoints', '/theta_d']
 
 
 def read_bag(path):
@@ -45,7 +49,8 @@ def test_records_every_message_and_the_latched_target(in_process, tmp_path, stor
     theta_d = topics.publisher(probe, topics.THETA_D)
     latched = topics.theta_d_message(0.2618)
     theta_d.publish(latched)  # before the recorder exists: it must still get it
-    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'), storage=storage)
+    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'), storage=storage,
+                               topics=WITHOUT_DIAGNOSTICS)
     joint_states = topics.publisher(probe, topics.JOINT_STATES)
     setpoints = topics.publisher(probe, topics.TENSION_SETPOINTS)
     assert in_process.spin_until(lambda: joint_states.get_subscription_count() > 0
@@ -76,7 +81,7 @@ def test_the_offered_qos_goes_into_the_bag(in_process, tmp_path):
     probe = in_process.probe()
     theta_d = topics.publisher(probe, topics.THETA_D)
     theta_d.publish(topics.theta_d_message(0.1))
-    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'))
+    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'), topics=['/theta_d'])
     assert in_process.spin_until(lambda: recorder.received == 1)
     recorder.close()
     with AnyReader([tmp_path / 'bag'], default_typestore=TYPESTORE) as reader:
@@ -89,7 +94,8 @@ def test_a_best_effort_publisher_is_subscribed_again_to_match_it(in_process, tmp
     # A sensor driver that publishes best effort (as many do) never matches the
     # contract's reliable subscription: the recorder must follow its offer.
     probe = in_process.probe()
-    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'), discovery_period=0.05)
+    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'), discovery_period=0.05,
+                               topics=['/joint_states'])
     sensor = probe.create_publisher(JointState, '/joint_states',
                                     QoSProfile(depth=10,
                                                reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -117,6 +123,36 @@ def test_a_topic_outside_the_package_is_recorded_once_published(in_process, tmp_
     messages, types = read_bag(tmp_path / 'bag')
     assert types == {'/notes': 'std_msgs/msg/String'}
     assert _message(messages['/notes'][0][1], String) == String(data='weights hung')
+
+
+def test_a_stop_takes_what_is_still_queued(in_process, tmp_path):
+    probe = in_process.probe()
+    recorder = in_process.node(Recorder, output=str(tmp_path / 'bag'),
+                               topics=['/joint_states'])
+    joint_states = topics.publisher(probe, topics.JOINT_STATES)
+    first = topics.joint_state_message(0.0, 'joint1', 0.0, 0.0)
+
+    def published_and_recorded():
+        joint_states.publish(first)
+        return recorder.received > 0
+    assert in_process.spin_until(published_and_recorded)
+    # Sent while the recorder is not spinning: all queued when the stop comes.
+    for k in range(1, 501):
+        joint_states.publish(topics.joint_state_message(0.001 * k, 'joint1', 0.0, 0.0))
+    recorder.drain(in_process.executor)
+    recorder.close()
+    messages, _ = read_bag(tmp_path / 'bag')
+    stamps = [topics.seconds(_message(raw, JointState).header.stamp)
+              for _, raw in messages['/joint_states']]
+    # The first message may have gone out more than once before it was heard.
+    assert [t for t in stamps if t > 0.0] == [
+        topics.seconds(topics.stamp(0.001 * k)) for k in range(1, 501)]
+
+
+def test_an_unresolvable_topic_name_is_refused_naming_it(in_process, tmp_path):
+    with pytest.raises(InvalidParameter, match=r"^topics: '/joint states': topic name must "
+                                               'not contain characters'):
+        in_process.node(Recorder, output=str(tmp_path / 'bag'), topics=['/joint states'])
 
 
 @pytest.mark.parametrize('overrides,message', [
@@ -161,8 +197,10 @@ def test_a_closed_loop_recording_holds_every_message_a_subscriber_counted(observ
                                                   real_time_factor=5.0), tmp_path),
              NodeProcess('commander', ros_arguments(params, use_sim_time=True), tmp_path)]
     try:
-        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) > 0
-                                   and observer.recorded(topics.TENSION_SETPOINTS) > 0,
+        # Well after the recorder's first match with each publisher, so that
+        # nothing the test subscriber still has queued was sent before it.
+        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 500
+                                   and observer.recorded(topics.TENSION_SETPOINTS) >= 25,
                                    3 * DEADLINE)
         said_setpoints = observer.recorded(topics.TENSION_SETPOINTS)
         counted_setpoints, counted_from = observer.setpoints, len(observer.trajectory)
@@ -185,9 +223,10 @@ def test_a_closed_loop_recording_holds_every_message_a_subscriber_counted(observ
             >= observer.setpoints - counted_setpoints)
     assert len(messages['/theta_d']) == 1
     assert len(messages['/clock']) > 0
-    # Stamped in simulated time, as the loop ran on /clock.
+    # Stamped in simulated time, as the loop ran on /clock, which never leads
+    # the samples sent.
     last_stamp = max(stamp for stamp, _ in messages['/joint_states']) * 1e-9
-    assert abs(last_stamp - max(recorded_stamps)) < 1.0
+    assert 0.0 < last_stamp <= max(recorded_stamps) + 1e-9 < 1e6
     assert f'/joint_states {len(messages["/joint_states"])}' in recorder.output()
 
 
@@ -237,3 +276,32 @@ def test_a_stop_at_any_moment_leaves_no_bag_or_a_readable_one(tmp_path, sig):
         if (tmp_path / f'bag{index}').exists():
             read_bag(tmp_path / f'bag{index}')  # raises if incomplete
             assert (tmp_path / f'bag{index}' / 'metadata.yaml').is_file()
+
+
+def _limit_files_to_64_kib():
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, signal.SIG_DFL)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
+
+
+def test_a_bag_that_cannot_be_written_ends_the_recorder(observer, tmp_path, config_dir):
+    # As on a full disk: the bag's first chunk (1 MiB) cannot reach the file.
+    with open(tmp_path / 'recorder.log', 'w') as log:
+        recorder = subprocess.Popen(
+            [executable('recorder'), *ros_arguments(output=str(tmp_path / 'bag'),
+                                                    diagnostic_rate=10.0)],
+            stdout=log, stderr=subprocess.STDOUT, preexec_fn=_limit_files_to_64_kib)
+    sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
+                                               rate=1000.0), tmp_path)
+    try:
+        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 100,
+                                   3 * DEADLINE)
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(DEADLINE) == 1
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+        assert sim.stop() == 0
+    output = (tmp_path / 'recorder.log').read_text()
+    assert f'output: cannot write the bag {tmp_path / "bag"}: File too large' in output
+    assert 'Traceback' not in output

@@ -1,6 +1,8 @@
 """The recorder's decisions and its bag writer, without ROS: QoS rules, bags read back."""
 
 import datetime
+import subprocess
+import sys
 
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.recording import BagWriter, default_output, INFINITE, qos_time, refuses
@@ -46,10 +48,40 @@ def test_a_publisher_refuses_what_it_cannot_serve():
     assert not refuses(RELIABLE_VOLATILE, requested_qos([BEST_EFFORT], 10))
 
 
-def test_durations_convert_with_rmw_infinity():
+def test_durations_convert_with_jazzys_infinity():
     assert qos_time(1_500_000_000) == (1, 500_000_000)
     assert qos_time(0) == (0, 0)
-    assert qos_time(2**63 - 1) == INFINITE
+    # What Jazzy's rmw reports for a duration never set, and rosbag2 writes.
+    assert qos_time(2**63 - 1) == INFINITE == (9223372036, 854775807)
+
+
+# Fill a bag in a process whose files may not grow beyond a limit (a full disk).
+_LIMITED = """
+import resource, sys
+from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.recording import BagWriter
+resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
+bag = BagWriter(sys.argv[1], sys.argv[2])
+bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+try:
+    for k in range(20000):
+        bag.write('/joint_states', k, bytes(200))
+    bag.close()
+except InvalidParameter as error:
+    print('write' if not bag.closed else 'close', error)
+"""
+
+
+@pytest.mark.parametrize('storage', list(Storage))
+def test_a_bag_that_cannot_grow_fails_with_one_error_naming_it(tmp_path, storage):
+    done = subprocess.run([sys.executable, '-c', _LIMITED, str(tmp_path / 'bag'), storage],
+                          capture_output=True, text=True, timeout=120, cwd='/')
+    assert done.returncode == 0, done.stderr
+    where, text = done.stdout.strip().split(' ', 1)
+    assert where in ('write', 'close')
+    # The reason as the storage gives it: EFBIG, or sqlite's own words for it.
+    reason = {Storage.MCAP: 'File too large', Storage.SQLITE3: 'disk I/O error'}[storage]
+    assert text == f'output: cannot write the bag {tmp_path / "bag"}: {reason}'
 
 
 def test_the_default_name_is_that_of_ros2_bag_record():

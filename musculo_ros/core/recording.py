@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import datetime
 import enum
 import pathlib
+import sqlite3
 
 from musculo_ros.core.errors import InvalidParameter
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
@@ -33,9 +34,10 @@ from rosbags.typesys import get_typestore, Stores
 
 # The rosbag2 bag format version of ROS 2 Jazzy.
 BAG_VERSION = 9
-# How rmw writes an infinite duration (a deadline, lifespan or lease never set).
-INFINITE = QosTime(2147483647, 4294967295)
-_INFINITE_NS = INFINITE.sec * 10**9
+# An infinite duration (a deadline, lifespan or lease never set) as Jazzy's rmw
+# reports it and rosbag2 writes it: the largest int64 of nanoseconds.
+_INFINITE_NS = 2**63 - 1
+INFINITE = QosTime(*divmod(_INFINITE_NS, 10**9))
 
 
 class Storage(str, enum.Enum):
@@ -59,9 +61,7 @@ def default_output(now=None):
 
 def qos_time(nanoseconds):
     """Return a duration in ns as a rosbag2 QoS time, rmw's infinity where it is one."""
-    if nanoseconds >= _INFINITE_NS:
-        return INFINITE
-    return QosTime(nanoseconds // 10**9, nanoseconds % 10**9)
+    return QosTime(*divmod(min(nanoseconds, _INFINITE_NS), 10**9))
 
 
 def requested_qos(offers, depth):
@@ -117,6 +117,7 @@ class BagWriter:
     def __init__(self, path, storage=Storage.MCAP, parameter='output'):
         self.path = pathlib.Path(path)
         self.storage = Storage(storage)
+        self._parameter = parameter
         if self.path.exists():
             raise InvalidParameter(parameter, f'{self.path} exists; a bag is never '
                                               'overwritten (choose another output)')
@@ -155,9 +156,21 @@ class BagWriter:
         self._types[topic] = message_type
 
     def write(self, topic, timestamp_ns, data):
-        """Write one CDR-serialised message of ``topic``, received at ``timestamp_ns``."""
-        self._writer.write(self._connections[topic], timestamp_ns, data)
+        """
+        Write one CDR-serialised message of ``topic``, received at ``timestamp_ns``.
+
+        A failure to write (a full disk, a file size limit) raises
+        :class:`InvalidParameter` naming ``output`` and the bag.
+        """
+        try:
+            self._writer.write(self._connections[topic], timestamp_ns, data)
+        except (OSError, WriterError, sqlite3.Error) as error:
+            raise self._failure(error) from None
         self._counts[topic] += 1
+
+    def _failure(self, error):
+        reason = getattr(error, 'strerror', None) or ' '.join(str(error).split())
+        return InvalidParameter(self._parameter, f'cannot write the bag {self.path}: {reason}')
 
     def counts(self):
         """Return a :class:`TopicCount` for every topic added, in the order added."""
@@ -165,7 +178,20 @@ class BagWriter:
                 for topic, count in self._counts.items()]
 
     def close(self):
-        """Finish the bag so that any rosbag2 reader can open it."""
-        if not self.closed:
-            self.closed = True
+        """
+        Finish the bag so that any rosbag2 reader can open it.
+
+        If that fails, the storage is closed as it stands (what reached the
+        file stays there) and :class:`InvalidParameter` says why.
+        """
+        if self.closed:
+            return
+        self.closed = True
+        try:
             self._writer.close()
+        except (OSError, WriterError, sqlite3.Error) as error:
+            try:
+                self._writer.abort()
+            except (OSError, WriterError, sqlite3.Error):
+                pass  # the first failure is the one worth reporting
+            raise self._failure(error) from None

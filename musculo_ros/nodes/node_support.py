@@ -151,7 +151,9 @@ def run(node_class, args=None):
     :mod:`musculo_ros.nodes.shutdown` rather than by rclpy: a signal only
     asks the spin loop to stop, and the node is torn down between
     callbacks. Returns the process exit status: 0 after a clean shutdown,
-    2 when the node refused its parameters or parameter file.
+    2 when the node refused its parameters or parameter file, or the
+    node's ``exit_status`` when it has one (the recorder's 1: its bag could
+    not be written).
     """
     shutdown.install()
     argv = sys.argv if args is None else args
@@ -177,7 +179,8 @@ def run(node_class, args=None):
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not shutdown.requested():
+        # A node may also end itself (the recorder, when its bag cannot be written).
+        while not (shutdown.requested() or getattr(node, 'stop_requested', False)):
             executor.spin_once(timeout_sec=_STOP_POLL)
         # A node that must not lose what is queued for it (the recorder) takes it now.
         drain = getattr(node, 'drain', None)
@@ -187,7 +190,9 @@ def run(node_class, args=None):
         pass
     finally:
         executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        shutdown.finished()
-    return 0
+        try:
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            shutdown.finished()
+    return getattr(node, 'exit_status', 0)

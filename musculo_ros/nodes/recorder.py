@@ -32,20 +32,23 @@ import sys
 import time
 
 from musculo_ros.core.config import RECORDER_PARAMETERS
+from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.core.recording import BagWriter, default_output, qos_time, refuses
 from musculo_ros.core.recording import requested_qos, Storage
 from musculo_ros.nodes import shutdown, topics
 from musculo_ros.nodes.node_support import declare_parameters, run
 from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 
 # Queue depth of every subscription: a stalled recorder keeps up to this many.
 RECORD_DEPTH = 1000
-# Closing a long bag may take longer than a node's usual grace.
-CLOSE_GRACE = 10.0
+# Closing a long bag may take longer than a node's usual grace; ros2 launch
+# sends SIGTERM 5 s after its SIGINT.
+CLOSE_GRACE = 5.0
 # On a stop: keep taking messages until none came for QUIET_TIME, at most DRAIN_TIME.
 DRAIN_TIME = 1.0
 QUIET_TIME = 0.1
@@ -100,10 +103,14 @@ class Recorder(Node):
     def __init__(self, **options):
         super().__init__('recorder', **options)
         values = declare_parameters(self, RECORDER_PARAMETERS)
-        self._wanted = [self.resolve_topic_name(topic) for topic in values['topics']]
+        self._wanted = [self._resolve(topic) for topic in values['topics']]
         self._recorded = {}
         self._warned = set()
+        self._unrecordable = set()
         self.received = 0
+        # A bag that cannot be written ends the node: exit status 1.
+        self.stop_requested = False
+        self.exit_status = 0
         # Last, so that a refused parameter leaves no empty bag behind.
         self._bag = BagWriter(values['output'] or default_output(), Storage(values['storage']))
         for topic in self._wanted:
@@ -117,14 +124,23 @@ class Recorder(Node):
         # Wall time: on use_sim_time the graph must be searched before /clock runs.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(values['discovery_period'], self._discover, clock=steady)
-        self.create_timer(1.0 / values['diagnostic_rate'], self._publish_status,
-                          clock=steady)
+        self._status_timer = self.create_timer(1.0 / values['diagnostic_rate'],
+                                               self._publish_status, clock=steady)
         self.get_logger().info(f'recording {", ".join(self._wanted)} into {self._bag.path} '
                                f'({self._bag.storage})')
+
+    def _resolve(self, topic):
+        try:
+            return self.resolve_topic_name(topic)
+        except _rclpy.RCLError as error:
+            reason = str(error).split(', at ')[0].replace('failed to resolve name: ', '')
+            raise InvalidParameter('topics', f'{topic!r}: {reason}') from None
 
     def _subscribe(self, topic, message_class_, request):
         recorded = self._recorded.get(topic)
         if recorded is not None:
+            # What the old subscription holds goes into the bag first.
+            self._take_queued(topic)
             self.destroy_subscription(recorded.subscription)
         recorded = self._recorded[topic] = _Recorded(message_class_, request)
         recorded.subscription = self.create_subscription(
@@ -144,13 +160,18 @@ class Recorder(Node):
                 request = requested_qos(offers, RECORD_DEPTH)
                 self.get_logger().warning(
                     f'{topic}: a publisher offers {_describe(offers)}; subscribing again '
-                    f'{_describe([request])}')
+                    f'{_describe([request])} (what is sent meanwhile may be lost)')
                 self._subscribe(topic, recorded.message_class, request)
 
     def _start_recording(self, topic, publishers, offers):
-        name = publishers[0].topic_type
-        found = message_class(name)
-        if found is None or not self._bag.knows(name):
+        names = sorted({info.topic_type for info in publishers})
+        name = names[0]
+        if len(names) > 1:
+            self._warn_once(f'{topic} types', f'{topic}: publishers of {", ".join(names)}; '
+                                              f'recording {name} only')
+        found = message_class(name) if self._bag.knows(name) else None
+        if found is None:
+            self._unrecordable.add(topic)
             self._warn_once(topic, f'{topic}: cannot record {name}: not a message type of '
                                    'ROS 2 Jazzy installed here')
             return
@@ -161,6 +182,9 @@ class Recorder(Node):
         # Take what else is queued now: the executor spends ~30 times longer
         # per message (a wait set each) than writing it does, and a recorder
         # at 1 kHz would fall behind on a loaded machine and lose messages.
+        self._take_queued(topic)
+
+    def _take_queued(self, topic):
         subscription = self._recorded[topic].subscription
         for _ in range(RECORD_DEPTH):
             with subscription.handle:
@@ -170,6 +194,8 @@ class Recorder(Node):
             self._record(topic, taken[0])
 
     def _record(self, topic, data):
+        if self.stop_requested:
+            return
         stamp = self.get_clock().now().nanoseconds
         if not self._bag.has_topic(topic):
             # The offers as they stand when the first message comes are what
@@ -177,7 +203,12 @@ class Recorder(Node):
             offers = [offered_qos(info.qos_profile)
                       for info in self.get_publishers_info_by_topic(topic)]
             self._bag.add_topic(topic, type_name(self._recorded[topic].message_class), offers)
-        self._bag.write(topic, stamp, data)
+        try:
+            self._bag.write(topic, stamp, data)
+        except InvalidParameter as error:
+            self.get_logger().error(f'{error}; stopping, the bag keeps what was written')
+            self.stop_requested, self.exit_status = True, 1
+            return
         self.received += 1
 
     def _publish_status(self):
@@ -185,9 +216,11 @@ class Recorder(Node):
         counts = {item.topic: item.count for item in self._bag.counts()}
         values.update({f'messages {topic}': str(counts.get(topic, 0)) for topic in self._wanted})
         total = sum(counts.values())
+        missed = ('; cannot record ' + ', '.join(sorted(self._unrecordable))
+                  if self._unrecordable else '')
         self._diagnostics.publish(topics.diagnostics_message(
-            self.get_clock().now().to_msg(), Level.OK,
-            f'recording: {total} messages into {self._bag.path}', values,
+            self.get_clock().now().to_msg(), Level.WARN if self._unrecordable else Level.OK,
+            f'recording: {total} messages into {self._bag.path}{missed}', values,
             name=topics.RECORDER_STATUS_NAME))
 
     def _warn_once(self, key, text):
@@ -197,6 +230,8 @@ class Recorder(Node):
 
     def drain(self, executor):
         """Take the messages still queued for this node: a stop loses nothing received."""
+        # Its own statuses would keep the quiet from coming.
+        self._status_timer.cancel()
         quiet_since = started = time.monotonic()
         count = self.received
         while time.monotonic() - started < DRAIN_TIME:
@@ -211,7 +246,11 @@ class Recorder(Node):
         """Close the bag and log what it holds; return the per-topic counts."""
         if self._bag.closed:
             return self._bag.counts()
-        self._bag.close()
+        try:
+            self._bag.close()
+        except InvalidParameter as error:
+            self.get_logger().error(str(error))
+            self.exit_status = 1
         counts = self._bag.counts()
         total = sum(item.count for item in counts)
         per_topic = ', '.join(f'{item.topic} {item.count}' for item in counts) or 'nothing'

@@ -294,7 +294,7 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
         if record is not None:
             recorder = NodeProcess('recorder', ros_arguments(
                 output=str(record), storage=storage, use_sim_time=True), log_dir)
-            recording = _recorder_up(observer, timeout, interrupted)
+            recording = _recorder_up(observer, recorder, timeout, interrupted)
         if recording:
             processes += [
                 NodeProcess('sim_rig', ros_arguments(params_file, publish_clock=True,
@@ -332,9 +332,11 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
 SETTLE_BEFORE_RECORDER_STOP = 5.0
 
 
-def _recorder_up(observer, timeout, interrupted):
-    return observer.spin_until(lambda: observer.recorder_status is not None, timeout,
-                               interrupted)
+def _recorder_up(observer, recorder, timeout, interrupted):
+    # A recorder that refused its output has exited: no need to wait for it.
+    observer.spin_until(lambda: observer.recorder_status is not None
+                        or recorder.process.poll() is not None, timeout, interrupted)
+    return observer.recorder_status is not None
 
 
 def _stop_recorder_last(observer, recorder, processes, exit_codes):
@@ -375,7 +377,7 @@ def run_hardware_path(observer, params_file, can_channel, can_options, timeout=6
         if record is not None:
             recorder = NodeProcess('recorder', ros_arguments(output=str(record),
                                                              storage=storage), log_dir)
-            recording = _recorder_up(observer, timeout, interrupted)
+            recording = _recorder_up(observer, recorder, timeout, interrupted)
         if recording:
             processes += [
                 NodeProcess('sim_rig', ros_arguments(params_file, encoder_output='can',
