@@ -1,10 +1,12 @@
 """
 Time ``sim_rig`` over DDS: publish rate, period jitter, clock accuracy, latency.
 
-    python bench/bench_sim_rig.py [--duration 30] [--rate 1000] [--results FILE]
+    python bench/bench_sim_rig.py [--duration 30] [--rate 1000] [--wake-rates 1000 100]
+                                  [--results FILE]
 
 Run inside the install tree. Starts the installed ``sim_rig`` as its own
-process (``real_time_factor`` 1, stamps on the wall clock) and listens to
+process (``real_time_factor`` 1, stamps on the wall clock), once for each
+``wake_rate`` (1000 Hz: one sample a wake-up; 100 Hz: bursts of ten), and listens to
 ``/joint_states`` from this one, recording for every message the receipt
 time (steady and system clock), the header stamp and what the middleware
 reports (write and receive times, publication sequence number).
@@ -309,25 +311,17 @@ def print_latency(results, callback, middleware, naive, unexplained):
         print(f'  {name:<44}{p50:8.3f}{p99:8.3f}{top:8.3f}')
 
 
-def main(argv=None):
-    """Run the benchmark and print its figures; return the exit status."""
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--duration', type=float, default=30.0,
-                        help='seconds of joint states to record (default 30)')
-    parser.add_argument('--rate', type=float, default=1000.0,
-                        help='sim_rig publish rate in Hz (default 1000)')
-    parser.add_argument('--results', default=DEFAULT_PATH,
-                        help='results file to update (default bench/results.json)')
-    args = parser.parse_args(argv)
-    section = {'machine': machine_info(), 'date': utc_now(),
-               'load_average_at_start': load_average(),
-               'settings': {'duration_s': args.duration, 'rate_hz': args.rate,
-                            'real_time_factor': 1.0, 'stamps': 'wall clock',
-                            'subscribers': 1, 'transport': 'loopback DDS, another process'}}
-    period = 1.0 / args.rate
+def run_once(rate, wake_rate, duration):
+    """
+    Start sim_rig at ``rate`` Hz waking ``wake_rate`` times a second; return its figures.
+
+    Raises RuntimeError or TimeoutError when the node fails or stays silent.
+    """
+    period = 1.0 / rate
     geometry = config_from_parameters({}).geometry  # sim_rig runs on the defaults
     launched = time.monotonic_ns()
-    process = NodeProcess('sim_rig', ros_arguments(rate=args.rate, real_time_factor=1.0))
+    process = NodeProcess('sim_rig', ros_arguments(rate=rate, real_time_factor=1.0,
+                                                   wake_rate=wake_rate))
     recorder = None
     try:
         rclpy.init()
@@ -339,14 +333,12 @@ def main(argv=None):
         ours = {os.getpid(), process.process.pid}
         start, cpu_start = len(records), cpu_seconds(process.process.pid)
         bench_start, snapshot = time.process_time(), process_cpu_seconds()
-        end_time = time.monotonic() + args.duration
-        recorder.spin_until(lambda: time.monotonic() >= end_time, args.duration + 10.0,
-                            process)
+        end_time = time.monotonic() + duration
+        recorder.spin_until(lambda: time.monotonic() >= end_time, duration + 10.0, process)
         steady = records[start:]
-        cpu_steady = ((cpu_seconds(process.process.pid) - cpu_start) / args.duration,
-                      (time.process_time() - bench_start) / args.duration,
-                      other_cpu_seconds(snapshot, process_cpu_seconds(), ours)
-                      / args.duration)
+        cpu_steady = ((cpu_seconds(process.process.pid) - cpu_start) / duration,
+                      (time.process_time() - bench_start) / duration,
+                      other_cpu_seconds(snapshot, process_cpu_seconds(), ours) / duration)
         recorder.spin_until(lambda: recorder.setpoints.get_subscription_count() > 0,
                             DISCOVERY_TIMEOUT, process)
         start, cpu_start = len(records), cpu_seconds(process.process.pid)
@@ -361,29 +353,55 @@ def main(argv=None):
         for result in results:
             result['first'] -= start
         figures = latency_figures(moving, results, geometry)
-    except (RuntimeError, TimeoutError) as error:
-        print(f'bench_sim_rig: error: {error}', file=sys.stderr)
-        return 1
     finally:
         if recorder is not None:
             recorder.shutdown()
         rclpy.try_shutdown()
         status = process.stop()
-    print(f'machine: {machine()}')
-    print(f'sim_rig at {args.rate:g} Hz, real-time factor 1, stamps on the wall clock; '
-          f'first joint state {discovery:.2f} s after start')
+    print(f'sim_rig at {rate:g} Hz, wake_rate {wake_rate:g} Hz, real-time factor 1, stamps '
+          f'on the wall clock; first joint state {discovery:.2f} s after start')
     steady_figures, moving_figures = timing(steady, period), timing(moving, period)
     print_timing('steady (rig limp at rest)', steady_figures, period, cpu_steady)
     print_timing('while moving (latency phase)', moving_figures, period, cpu_moving)
     print_latency(results, *figures)
     print(f'sim_rig stopped with SIGINT, exit status {status}')
-    section.update({
+    return {
+        'wake_rate_hz': wake_rate,
         'first_joint_state_after_start_s': discovery,
         'steady': timing_section(steady_figures, period, cpu_steady),
         'moving': timing_section(moving_figures, period, cpu_moving),
         'latency': latency_section(results, *figures),
         'sim_rig_exit_status': status,
-    })
+    }
+
+
+def main(argv=None):
+    """Run the benchmark and print its figures; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--duration', type=float, default=30.0,
+                        help='seconds of joint states to record in each run (default 30)')
+    parser.add_argument('--rate', type=float, default=1000.0,
+                        help='sim_rig publish rate in Hz (default 1000)')
+    parser.add_argument('--wake-rates', type=float, nargs='+', default=[1000.0, 100.0],
+                        metavar='HZ', help="sim_rig's wake_rate of each run in Hz, one run "
+                                           'each (default 1000 100)')
+    parser.add_argument('--results', default=DEFAULT_PATH,
+                        help='results file to update (default bench/results.json)')
+    args = parser.parse_args(argv)
+    section = {'machine': machine_info(), 'date': utc_now(),
+               'load_average_at_start': load_average(),
+               'settings': {'duration_s': args.duration, 'rate_hz': args.rate,
+                            'wake_rates_hz': args.wake_rates,
+                            'real_time_factor': 1.0, 'stamps': 'wall clock',
+                            'subscribers': 1, 'transport': 'loopback DDS, another process'},
+               'runs': {}}
+    print(f'machine: {machine()}')
+    for wake_rate in args.wake_rates:
+        try:
+            section['runs'][f'{wake_rate:g}'] = run_once(args.rate, wake_rate, args.duration)
+        except (RuntimeError, TimeoutError) as error:
+            print(f'bench_sim_rig: error: {error}', file=sys.stderr)
+            return 1
     print(f'figures written to {write_section("sim_rig", section, args.results)} (sim_rig)')
     return 0
 

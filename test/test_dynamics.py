@@ -1,15 +1,17 @@
 """The eq:peq integrator against an independent tight-tolerance reference."""
 
 import functools
+import math
 from time import monotonic
 
 from conftest import PAPER_CASES, REPO
+from musculo_ros.core import dynamics
 from musculo_ros.core.config import config_from_file, config_from_parameters
-from musculo_ros.core.dynamics import PenalisedRig, penalty_torque
+from musculo_ros.core.dynamics import acceleration, PenalisedRig, penalty_torque, ScalarModel
 from musculo_ros.core.model import internal_force, potential_slope
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853, solve_ivp
 
 
 def reference_solution(config, tensions_schedule, t_end):
@@ -187,3 +189,57 @@ def test_a_deadline_stops_the_integration_of_a_stiff_rig_and_it_goes_on_later(pa
     reference = PenalisedRig(config.geometry, config.dynamics, *start)
     assert rig.advance(0.01) == reference.advance(0.01)
     assert reference.steps > 1  # so the deadline did cut the integration short
+
+
+@pytest.mark.parametrize('case', PAPER_CASES)
+def test_the_scalar_right_hand_side_is_the_models_acceleration(paper_config, case):
+    # The integrator's plain-float eq:peq against the vectorised one, on states
+    # inside the joint range and beyond both limits, under random tensions.
+    config = paper_config(case)
+    dyn = config.dynamics
+    rng = np.random.default_rng(5)
+    theta = rng.uniform(dyn.theta_min - 0.1, dyn.theta_max + 0.1, 2000)
+    omega = rng.uniform(-8.0, 8.0, theta.size)
+    tensions = rng.uniform(0.0, 20.0, 2)
+    model = ScalarModel(config.geometry, dyn)
+    rhs = model.derivative(tensions)
+    ours = np.array([rhs(th, om) for th, om in zip(theta.tolist(), omega.tolist())])
+    slopes = np.array([model.potential_slope(th, tuple(tensions.tolist()))
+                       for th in theta.tolist()])
+    assert np.array_equal(ours[:, 0], omega)
+    expected = acceleration(config.geometry, dyn, tensions, theta, omega)
+    expected_slopes = potential_slope(config.geometry, theta, tensions)
+    phases = (theta[:, None] / 2.0 + config.geometry.alphas()).ravel().tolist()
+    if all(math.sin(x) == s and math.cos(x) == c
+           for x, s, c in zip(phases, np.sin(phases), np.cos(phases))):
+        # The same operations in the same order: the same bits.
+        assert np.array_equal(ours[:, 1], expected)
+        assert np.array_equal(slopes, expected_slopes)
+    else:  # a NumPy whose sine differs from the C library's in the last bit
+        assert np.allclose(ours[:, 1], expected, rtol=1e-13, atol=1e-10)
+        assert np.allclose(slopes, expected_slopes, rtol=1e-13, atol=1e-14)
+    assert np.any(theta > dyn.theta_max) and np.any(theta < dyn.theta_min)
+
+
+def test_the_stepper_takes_scipys_dop853_steps(paper_config):
+    # The plain-float DOP853 is scipy's method: on a smooth stretch (no limit
+    # reached) as many steps of about the same sizes, to the same states. Not
+    # to the bit: near rest the error estimate is a sum of cancelling terms,
+    # whose rounding moves a step size by a few per cent either way.
+    config = paper_config('paper_rig_stable')
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    rhs = ScalarModel(config.geometry, config.dynamics).derivative(forces)
+    ours = dynamics._Dop853(rhs, 0.0, config.theta0, config.omega0, 1e-10, 1e-12)
+    theirs = DOP853(lambda _t, y: np.array(rhs(y[0], y[1])), 0.0,
+                    np.array([config.theta0, config.omega0]), math.inf, rtol=1e-10, atol=1e-12)
+    our_steps, their_steps = [], []
+    while ours.t < 5.0:
+        ours.step()
+        our_steps.append(ours.t - ours.t_old)
+    while theirs.t < 5.0:
+        theirs.step()
+        their_steps.append(theirs.step_size)
+    assert len(our_steps) == len(their_steps) > 50
+    assert np.allclose(our_steps, their_steps, rtol=0.05, atol=0.0)
+    assert our_steps[0] == pytest.approx(their_steps[0], rel=1e-12)  # the same first step
+    assert ours.dense()(5.0) == pytest.approx(tuple(theirs.dense_output()(5.0)), abs=1e-10)

@@ -102,6 +102,8 @@ def test_a_busy_node_stops_within_the_grace_period(tmp_path):
     ('sim_rig', {'geometry__LO': 0.3}, 'geometry.LO: unknown parameter'),
     ('sim_rig', {'encoder_output': 'serial'},
      "encoder_output: must be one of joint_states, can, got 'serial'"),
+    ('sim_rig', {'rate': 1000.0, 'wake_rate': 1.0},
+     'wake_rate: 1 Hz would publish 1000 joint states a wake-up'),
     ('encoder_driver', {'encoder__protocol': 'canopen'},
      "encoder.protocol: must be one of cia406, dbc, got 'canopen'"),
     ('encoder_driver', {'encoder__node_id': 200},

@@ -4,6 +4,8 @@ import math
 import time
 
 from conftest import DEADLINE, Inbox
+from musculo_ros.core.config import MAX_BURST
+from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.sim_rig import SimRig
@@ -153,6 +155,48 @@ def test_several_setpoints_between_two_samples_apply_in_order(in_process, paper_
     last = _joint(states.last)
     assert last.effort == pytest.approx(float(joint_torque(config.geometry, last.theta, full)),
                                         abs=1e-12)
+
+
+# --- wake_rate: bursts of samples ----------------------------------------------------
+
+def test_a_slow_wake_rate_publishes_every_sample_in_bursts_on_the_grid(in_process):
+    # 1000 samples a second, at most 100 wake-ups: the timer wakes every 10 ms and
+    # each wake-up publishes the ten samples due, none lost, stamps unchanged.
+    sim, states, _ = _sim(in_process, publish_clock=True, rate=1000.0, wake_rate=100.0)
+    timer_periods = [timer.timer_period_ns for timer in sim.timers]
+    assert timer_periods == [10_000_000]
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 300)
+    stamps = np.array([_joint(m).t for m in states.messages])
+    k = np.round(stamps * 1000.0)
+    assert np.all(np.abs(stamps * 1000.0 - k) < 1e-6)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+
+
+def test_a_sample_rate_below_wake_rate_wakes_once_a_sample(in_process):
+    sim, _, _ = _sim(in_process, rate=40.0, real_time_factor=2.0, wake_rate=100.0)
+    assert [timer.timer_period_ns for timer in sim.timers] == [12_500_000]
+
+
+def test_a_wake_rate_that_would_overfill_the_queue_is_refused_with_the_reason(in_process):
+    # One wake-up a second at 1000 samples a second: bursts of 1000, the whole
+    # /joint_states queue.
+    assert MAX_BURST <= topics.JOINT_STATE_DEPTH // 2
+    with pytest.raises(InvalidParameter) as error:
+        in_process.node(SimRig, rate=1000.0, wake_rate=1.0)
+    assert error.value.parameter == 'wake_rate'
+    assert 'would publish 1000 joint states a wake-up' in str(error.value)
+    assert 'use at least 2 Hz' in str(error.value)
+    with pytest.raises(InvalidParameter, match=r'wake_rate: must lie in \[1, 1000\] Hz'):
+        in_process.node(SimRig, wake_rate=5000.0)
+
+
+def test_on_can_the_encoder_keeps_its_cycle_whatever_the_wake_rate(in_process):
+    import uuid
+    channel = f'sim-{uuid.uuid4().hex[:8]}'
+    sim = in_process.node(SimRig, encoder_output='can', can__interface='virtual',
+                          can__channel=channel, rate=500.0, wake_rate=100.0)
+    assert [timer.timer_period_ns for timer in sim.timers] == [2_000_000]
 
 
 # --- hold and release, and sim_rig as a CAN encoder ---------------------------------

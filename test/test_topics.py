@@ -40,6 +40,16 @@ def test_joint_state_round_trip():
     assert sample == JointSample(12.25, 0.2617, -0.5, 0.0125)
 
 
+def test_a_refilled_joint_state_is_the_message_built_anew():
+    refill = topics.JointStateRefill('joint1')
+    for t, theta, omega, effort in ((12.25, 0.2617, -0.5, 0.0125), (0.9999999996, -1.0, 3.0, 0.0),
+                                    (86400.000000001, 1.5, 0.0, -2.5)):
+        assert refill.fill(t, theta, omega, effort) == topics.joint_state_message(
+            t, 'joint1', theta, omega, effort)
+    without = topics.JointStateRefill('joint2', with_effort=False)
+    assert without.fill(1.5, 0.1, 0.2) == topics.joint_state_message(1.5, 'joint2', 0.1, 0.2)
+
+
 def test_joint_state_of_the_right_joint_among_several():
     message = joint_state(['wrist', 'joint1', 'elbow'], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0],
                           [7.0, 8.0, 9.0], t=(3, 500000000))

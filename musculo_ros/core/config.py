@@ -113,7 +113,16 @@ SIM_RIG_PARAMETERS = (
     ParamSpec('hold_until_release', False, '-',
               'hold the link at theta0 until the release service is called (the '
               "experimenter's hand)"),
+    ParamSpec('wake_rate', 100.0, 'Hz',
+              'most wake-ups a wall second: each publishes, in one burst, every joint state '
+              'due since the last (stamps stay on the grid k / rate); not on '
+              'encoder_output:=can, where every frame keeps its own cycle', 1.0, 1000.0),
 )
+
+# Most joint states one wake-up of sim_rig may publish at once: half of what the
+# /joint_states queue keeps (nodes.topics.JOINT_STATE_DEPTH), so that a burst
+# leaves a subscriber the other half for the time it is busy elsewhere.
+MAX_BURST = 500
 
 # The CAN bus, shared by encoder_driver and by sim_rig on encoder_output:=can.
 CAN_PARAMETERS = (
@@ -289,6 +298,30 @@ def check_value(spec, value):
         raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
                                           f'{unit}, got {value}')
     return value
+
+
+def wake_plan(rate, real_time_factor, wake_rate):
+    """
+    Return ``(samples per wake-up, wake period in wall s)`` of sim_rig's timer.
+
+    ``rate`` (Hz of simulated time) times ``real_time_factor`` is the
+    number of samples due a wall second; the node wakes at most
+    ``wake_rate`` times a wall second and then publishes whole bursts of
+    the same number of samples, the fewest that keep to that bound (a
+    sample rate below ``wake_rate``: one wake-up per sample). Raises
+    :class:`InvalidParameter` naming ``wake_rate`` when a burst would
+    exceed :data:`MAX_BURST`.
+    """
+    per_wall_second = rate * real_time_factor
+    # The fewest whole samples per wake-up (1e-9: 1000 / 100 is 10, not 11).
+    burst = max(1, math.ceil(per_wall_second / wake_rate - 1e-9))
+    if burst > MAX_BURST:
+        raise InvalidParameter('wake_rate', f'{wake_rate:g} Hz would publish {burst} joint states '
+                                            f'a wake-up (rate x real_time_factor = '
+                                            f'{per_wall_second:g} a wall second), more than '
+                                            f'the {MAX_BURST} a burst may hold: use at least '
+                                            f'{per_wall_second / MAX_BURST:g} Hz')
+    return burst, burst / per_wall_second
 
 
 def config_from_parameters(values):

@@ -12,6 +12,19 @@ where the link touches a joint limit, and jumps where the tensions change:
 the integrator restarts exactly at every such instant so that no step
 straddles one (a crossing is looked for at a few dense-output samples of
 each step: a graze of under about 1e-7 rad can go unseen, costing ~1e-8 rad).
+
+Why the stepper is written here in plain Python floats rather than taken
+from scipy: the simulator asks for one state a millisecond, and scipy's
+``DOP853`` (NumPy arrays of two elements, a dense-output object per query)
+spent about 60 us of interpreter and NumPy overhead on each, at rest as
+much as moving. The same method on floats with :mod:`math` costs a few
+microseconds a query and about 0.1 ms a step, with nothing to compile at
+start-up (a JIT such as numba would add seconds to every node start on a
+loaded machine, for a gain the node does not need). The tableau is
+scipy's own (:mod:`scipy.integrate._ivp.dop853_coefficients`, Hairer's
+DOP853), and so are the error norm, step-size control and first-step
+choice; the right-hand side is :class:`ScalarModel`, the model's
+:func:`acceleration` for one state, tested against it.
 """
 
 import math
@@ -19,7 +32,7 @@ import time
 
 from musculo_ros.core.model import potential_slope
 import numpy as np
-from scipy.integrate import DOP853
+from scipy.integrate._ivp import dop853_coefficients as _dop853
 from scipy.optimize import brentq
 
 # Dense-output samples per step used to spot a joint-limit crossing inside it.
@@ -39,6 +52,221 @@ def acceleration(geometry, dynamics, tensions, theta, omega):
                          + potential_slope(geometry, theta, tensions)
                          + penalty_torque(dynamics, theta))
     return -generalised_force / dynamics.inertia
+
+
+class ScalarModel:
+    """
+    eq:peq for a single state in plain floats: :func:`acceleration` without NumPy.
+
+    The same operations in the same order as the vectorised model
+    (:meth:`musculo_ros.core.model.RigGeometry.segment_length_derivatives`,
+    :func:`acceleration`), so that the two agree to the last bit where
+    NumPy's and the C library's sine agree (a test checks it).
+    """
+
+    def __init__(self, geometry, dynamics):
+        a, b, c = geometry.coefficients()
+        # The constants of fdef, as RigGeometry computes them: A = b sqrt(a^2 + c^2),
+        # B = a^2 + b^2 + c^2, and alpha.
+        self._big_a = tuple((b * np.hypot(a, c)).tolist())
+        self._big_b = tuple((a * a + b * b + c * c).tolist())
+        self._alpha = tuple(geometry.alphas().tolist())
+        self.dynamics = dynamics
+
+    def potential_slope(self, theta, tensions):
+        """P'(theta) = <J(theta), F> in N m for one angle (rad) and tensions (F1, F2) in N."""
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3) = (
+            self._big_a, self._big_b, self._alpha)
+        half = theta / 2.0
+        sin, cos, sqrt = math.sin, math.cos, math.sqrt
+        j1 = (a0 * cos(half + p0) / (2.0 * sqrt(b0 + 2.0 * a0 * sin(half + p0)))
+              + a1 * cos(half + p1) / (2.0 * sqrt(b1 + 2.0 * a1 * sin(half + p1))))
+        j2 = (a2 * cos(half + p2) / (2.0 * sqrt(b2 + 2.0 * a2 * sin(half + p2)))
+              + a3 * cos(half + p3) / (2.0 * sqrt(b3 + 2.0 * a3 * sin(half + p3))))
+        return j1 * tensions[0] + j2 * tensions[1]
+
+    def derivative(self, tensions):
+        """
+        Return the right-hand side of eq:peq under ``tensions`` (F1, F2) in N.
+
+        A function ``(theta, omega) -> (theta', theta'')`` of plain floats,
+        a closure over the constants: the integrator calls it 16 times a step.
+        """
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3) = (
+            self._big_a, self._big_b, self._alpha)
+        f1, f2 = (float(f) for f in tensions)
+        dyn = self.dynamics
+        mu, inertia, eps = dyn.viscosity, dyn.inertia, dyn.penalty_epsilon
+        theta_min, theta_max = dyn.theta_min, dyn.theta_max
+        sin, cos, sqrt = math.sin, math.cos, math.sqrt
+
+        def rhs(theta, omega):
+            half = theta / 2.0
+            j1 = (a0 * cos(half + p0) / (2.0 * sqrt(b0 + 2.0 * a0 * sin(half + p0)))
+                  + a1 * cos(half + p1) / (2.0 * sqrt(b1 + 2.0 * a1 * sin(half + p1))))
+            j2 = (a2 * cos(half + p2) / (2.0 * sqrt(b2 + 2.0 * a2 * sin(half + p2)))
+                  + a3 * cos(half + p3) / (2.0 * sqrt(b3 + 2.0 * a3 * sin(half + p3))))
+            over = theta - theta_max
+            under = theta_min - theta
+            penalty = ((over if over > 0.0 else 0.0) - (under if under > 0.0 else 0.0)) / eps
+            return omega, -(mu * omega + (j1 * f1 + j2 * f2) + penalty) / inertia
+        return rhs
+
+
+# The DOP853 tableau as sparse rows of plain floats: ((j, a_ij), ...) for stage i.
+def _sparse(row):
+    return tuple((j, float(value)) for j, value in enumerate(row) if value != 0.0)
+
+
+_STAGES = _dop853.N_STAGES  # 12; stage 12 is f(t + h, y_new), shared with the next step
+_A = tuple(_sparse(_dop853.A[i, :i]) for i in range(_dop853.N_STAGES_EXTENDED))
+_B = _sparse(_dop853.B)
+_E3 = _sparse(_dop853.E3)
+_E5 = _sparse(_dop853.E5)
+_D = tuple(_sparse(row) for row in _dop853.D)
+_C = tuple(float(c) for c in _dop853.C)
+_SAFETY = 0.9
+_MIN_FACTOR = 0.2
+_MAX_FACTOR = 10.0
+_ERROR_EXPONENT = -1.0 / 8.0  # -1 / (order of the error estimator + 1)
+
+
+def _combine(row, k_theta, k_omega):
+    """Return ``(sum a_j k_theta[j], sum a_j k_omega[j])`` over a sparse row."""
+    st = so = 0.0
+    for j, a in row:
+        st += a * k_theta[j]
+        so += a * k_omega[j]
+    return st, so
+
+
+class _DenseStep:
+    """The 7th-degree dense output of one DOP853 step, on floats."""
+
+    __slots__ = ('t_old', 'h', 'theta0', 'omega0', 'coefficients')
+
+    def __init__(self, t_old, h, theta0, omega0, coefficients):
+        self.t_old, self.h, self.theta0, self.omega0 = t_old, h, theta0, omega0
+        self.coefficients = coefficients  # ((F_theta, F_omega) for F6, F5, ... F0)
+
+    def __call__(self, t):
+        """Return ``(theta, omega)`` at ``t`` inside the step."""
+        x = (t - self.t_old) / self.h
+        y = 1.0 - x
+        theta = omega = 0.0
+        odd = False
+        for c_theta, c_omega in self.coefficients:
+            theta += c_theta
+            omega += c_omega
+            factor = y if odd else x
+            theta *= factor
+            omega *= factor
+            odd = not odd
+        return theta + self.theta0, omega + self.omega0
+
+
+class _Dop853:
+    """
+    DOP853 on a two-dimensional autonomous system of floats.
+
+    The method of Hairer's DOP853 as scipy implements it (the same
+    tableau, error norm, step-size controller and first step), without
+    arrays: ``step()`` takes one accepted step, ``dense()`` returns its
+    dense output. ``t_old``/``t`` bound the last step.
+    """
+
+    def __init__(self, rhs, t, theta, omega, rtol, atol):
+        self.rhs = rhs
+        self.rtol, self.atol = rtol, atol
+        self.t, self.theta, self.omega = t, theta, omega
+        self.t_old = None
+        self.f = rhs(theta, omega)
+        self.h_abs = self._first_step()
+        self._k = None
+        self._old = None
+
+    def _first_step(self):
+        # Hairer, Norsett & Wanner, Solving ODEs I, II.4, as scipy's select_initial_step.
+        rtol, atol, rhs = self.rtol, self.atol, self.rhs
+        theta, omega = self.theta, self.omega
+        f_theta, f_omega = self.f
+        scale_t, scale_o = atol + abs(theta) * rtol, atol + abs(omega) * rtol
+        d0 = math.sqrt(((theta / scale_t) ** 2 + (omega / scale_o) ** 2) / 2.0)
+        d1 = math.sqrt(((f_theta / scale_t) ** 2 + (f_omega / scale_o) ** 2) / 2.0)
+        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        g_theta, g_omega = rhs(theta + h0 * f_theta, omega + h0 * f_omega)
+        d2 = math.sqrt((((g_theta - f_theta) / scale_t) ** 2
+                        + ((g_omega - f_omega) / scale_o) ** 2) / 2.0) / h0
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
+        return min(100.0 * h0, h1)
+
+    def step(self):
+        """Take one accepted step; raise RuntimeError if the step size underflows."""
+        rhs, rtol, atol = self.rhs, self.rtol, self.atol
+        t, theta, omega = self.t, self.theta, self.omega
+        min_step = 10.0 * abs(math.nextafter(t, math.inf) - t)
+        h = max(self.h_abs, min_step)
+        rejected = False
+        while True:
+            if h < min_step:
+                raise RuntimeError(f'integration of eq:peq failed at t = {t}: '
+                                   'the step size fell below the spacing of floats')
+            t_new = t + h
+            h = t_new - t
+            k_theta = [self.f[0]]
+            k_omega = [self.f[1]]
+            for stage in range(1, _STAGES):
+                st, so = _combine(_A[stage], k_theta, k_omega)
+                dt, do = rhs(theta + st * h, omega + so * h)
+                k_theta.append(dt)
+                k_omega.append(do)
+            st, so = _combine(_B, k_theta, k_omega)
+            theta_new, omega_new = theta + h * st, omega + h * so
+            f_new = rhs(theta_new, omega_new)
+            k_theta.append(f_new[0])
+            k_omega.append(f_new[1])
+            scale_t = atol + max(abs(theta), abs(theta_new)) * rtol
+            scale_o = atol + max(abs(omega), abs(omega_new)) * rtol
+            e5_t, e5_o = _combine(_E5, k_theta, k_omega)
+            e3_t, e3_o = _combine(_E3, k_theta, k_omega)
+            e5 = (e5_t / scale_t) ** 2 + (e5_o / scale_o) ** 2
+            e3 = (e3_t / scale_t) ** 2 + (e3_o / scale_o) ** 2
+            error = 0.0 if e5 == 0.0 and e3 == 0.0 else h * e5 / math.sqrt(
+                (e5 + 0.01 * e3) * 2.0)
+            if error < 1.0:
+                factor = _MAX_FACTOR if error == 0.0 else min(
+                    _MAX_FACTOR, _SAFETY * error ** _ERROR_EXPONENT)
+                if rejected:
+                    factor = min(1.0, factor)
+                self.h_abs = h * factor
+                break
+            h *= max(_MIN_FACTOR, _SAFETY * error ** _ERROR_EXPONENT)
+            rejected = True
+        self._old = (t, theta, omega, h, self.f)
+        self._k = (k_theta, k_omega)
+        self.t_old, self.t, self.theta, self.omega, self.f = t, t_new, theta_new, omega_new, f_new
+
+    def dense(self):
+        """Return the dense output of the last step (three more evaluations)."""
+        t_old, theta_old, omega_old, h, f_old = self._old
+        k_theta, k_omega = list(self._k[0]), list(self._k[1])
+        for stage in range(_STAGES + 1, _dop853.N_STAGES_EXTENDED):
+            st, so = _combine(_A[stage], k_theta, k_omega)
+            dt, do = self.rhs(theta_old + st * h, omega_old + so * h)
+            k_theta.append(dt)
+            k_omega.append(do)
+        d_theta, d_omega = self.theta - theta_old, self.omega - omega_old
+        coefficients = [(d_theta, d_omega),
+                        (h * f_old[0] - d_theta, h * f_old[1] - d_omega),
+                        (2.0 * d_theta - h * (self.f[0] + f_old[0]),
+                         2.0 * d_omega - h * (self.f[1] + f_old[1]))]
+        for row in _D:
+            st, so = _combine(row, k_theta, k_omega)
+            coefficients.append((h * st, h * so))
+        return _DenseStep(t_old, h, theta_old, omega_old, tuple(reversed(coefficients)))
 
 
 class PenalisedRig:
@@ -63,7 +291,9 @@ class PenalisedRig:
         self.held = False
         self.crossings = []  # (t, theta, omega) at every joint-limit crossing, in order
         self._limits = (dynamics.theta_min, dynamics.theta_max)
-        self._restart(float(t0), np.array([theta0, omega0], dtype=float))
+        self._model = ScalarModel(geometry, dynamics)
+        self._rhs = self._model.derivative(self.tensions)
+        self._restart(float(t0), (float(theta0), float(omega0)))
 
     @property
     def time(self):
@@ -71,30 +301,31 @@ class PenalisedRig:
 
     def state(self):
         """``(theta, omega)`` at :attr:`time`."""
-        return float(self._state[0]), float(self._state[1])
+        return self._state
 
     def torque(self):
         """Joint torque tau = -<J(theta), F> at :attr:`time`, in N m (without the penalty)."""
-        return -float(potential_slope(self.geometry, self._state[0], self.tensions))
+        return -self._model.potential_slope(self._state[0], self._tension_values)
 
     def set_tensions(self, tensions, at_time=None):
         """Apply constant tensions F = (F1, F2) in N from ``at_time`` (default: now) on."""
         if at_time is not None:
             self.advance(at_time)
         self.tensions = np.array(tensions, dtype=float)
-        self._restart(self._time, self._state.copy())
+        self._rhs = self._model.derivative(self.tensions)
+        self._restart(self._time, self._state)
 
     def hold(self):
         """Hold the link at its angle, at rest, from now until :meth:`release`."""
         self.held = True
-        self._state = np.array([self._state[0], 0.0])
+        self._state = (self._state[0], 0.0)
 
     def release(self, at_time=None):
         """Let go of the link at ``at_time`` (default: now): it starts from rest there."""
         if at_time is not None:
             self.advance(at_time)
         self.held = False
-        self._restart(self._time, self._state.copy())
+        self._restart(self._time, self._state)
 
     def advance(self, t, deadline=None):
         """
@@ -110,7 +341,7 @@ class PenalisedRig:
             raise ValueError(f'time runs forwards: asked for {t} after {self._time}')
         if self.held:
             self._time = t
-            return self.state()
+            return self._state
         while self._solver.t < t:
             self._step()
             if deadline is not None and self._solver.t < t and time.monotonic() > deadline:
@@ -118,28 +349,26 @@ class PenalisedRig:
         if t > self._time:
             self._state = self._piece(t)
             self._time = t
-        return self.state()
+        return self._state
 
-    def _rhs(self, _t, y):
-        return np.array([y[1], acceleration(self.geometry, self.dynamics, self.tensions,
-                                            y[0], y[1])])
+    @property
+    def _tension_values(self):
+        return (float(self.tensions[0]), float(self.tensions[1]))
 
-    def _restart(self, t, y):
+    def _restart(self, t, state):
         self._time = t
-        self._state = y
+        self._state = state
         self._piece = None
-        self._new_solver(t, y)
+        self._new_solver(t, state)
 
-    def _new_solver(self, t, y):
-        self._solver = DOP853(self._rhs, t, y, t_bound=math.inf, rtol=self.rtol, atol=self.atol)
+    def _new_solver(self, t, state):
+        self._solver = _Dop853(self._rhs, t, state[0], state[1], self.rtol, self.atol)
         self._segment_start = t
 
     def _step(self):
-        message = self._solver.step()
-        if self._solver.status == 'failed':
-            raise RuntimeError(f'integration of eq:peq failed at t = {self._solver.t}: {message}')
+        self._solver.step()
         self.steps += 1
-        dense = self._solver.dense_output()
+        dense = self._solver.dense()
         crossing = self._first_crossing(dense, self._solver.t_old, self._solver.t)
         # The dense output of the last step answers every query up to its end
         # (cut at a limit crossing); queries never go back further than that.
@@ -147,17 +376,17 @@ class PenalisedRig:
         if crossing is not None:
             # Restart on the limit so that no step straddles the kink of the penalty.
             state = dense(crossing)
-            self.crossings.append((float(crossing), float(state[0]), float(state[1])))
+            self.crossings.append((float(crossing), state[0], state[1]))
             self._new_solver(crossing, state)
 
     def _first_crossing(self, dense, t_old, t_new):
-        samples = np.linspace(t_old, t_new, _CROSSING_SAMPLES + 2)
-        theta = dense(samples)[0]
+        count = _CROSSING_SAMPLES + 1
+        samples = [t_old + (t_new - t_old) * k / count for k in range(count)] + [t_new]
+        theta = [dense(s)[0] for s in samples]
         earliest = None
         for limit in self._limits:
-            gap = theta - limit
             for k in range(len(samples) - 1):
-                if gap[k] * gap[k + 1] < 0.0:
+                if (theta[k] - limit) * (theta[k + 1] - limit) < 0.0:
                     root = brentq(lambda t: dense(t)[0] - limit, samples[k], samples[k + 1],
                                   xtol=1e-15, rtol=4 * np.finfo(float).eps)
                     if root <= self._segment_start + 1e-12:

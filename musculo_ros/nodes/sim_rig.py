@@ -29,8 +29,13 @@ The loop runs on the steady clock: simulated time is wall time since
 start times the real-time factor, so it does not drift. Samples lie on
 the grid k / rate of simulated time, each the integrator's state at
 exactly that time, whatever the timer's jitter; a late tick publishes the
-samples it owes. No callback integrates for longer than ``_TICK_BUDGET``,
-so the node always answers setpoints and signals; a simulation that
+samples it owes. The node wakes at most ``wake_rate`` times a wall second
+and publishes the samples due since the last wake-up in one burst (ten a
+wake-up at 1000 Hz and the default 100 Hz): a wake-up of the executor
+costs far more than a publish. On CAN it wakes for every frame instead,
+as a real encoder sends each on its own cycle. No callback integrates for
+longer than ``_TICK_BUDGET``, so the node always answers setpoints and
+signals; a simulation that
 cannot keep up (a stiff contact, a loaded machine) slows down, says so,
 and never skips a sample.
 """
@@ -44,7 +49,8 @@ import can
 from musculo_ros.can.bus import bus_options, open_bus
 from musculo_ros.can.cia406 import NMT_COB_ID, SDO_RX_BASE
 from musculo_ros.can.sim_encoder import SimulatedEncoder
-from musculo_ros.core.config import CAN_PARAMETERS, ENCODER_PARAMETERS, SIM_RIG_PARAMETERS
+from musculo_ros.core.config import (CAN_PARAMETERS, ENCODER_PARAMETERS, SIM_RIG_PARAMETERS,
+                                     wake_plan)
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.encoder import EncoderScaling
 from musculo_ros.core.errors import InvalidParameter
@@ -58,8 +64,8 @@ from std_srvs.srv import Trigger
 # Wall seconds the simulation may fall behind before it slows down: a burst
 # of catch-up samples stays well inside what the publisher keeps.
 MAX_LAG = 0.25
-# Shortest timer period (s of wall time): faster sample rates go out in bursts,
-# since each executor wake-up costs far more than a publish.
+# Shortest timer period (s of wall time) on encoder_output:=can, where the
+# frames are not sent in bursts: each executor wake-up costs far more than a send.
 MIN_TICK = 1e-3
 # Longest one callback may integrate (s of wall time).
 _TICK_BUDGET = 0.05
@@ -83,8 +89,18 @@ class SimRig(Node):
         super().__init__('sim_rig', **options)
         config, values = declare_rig(self, SIM_RIG_PARAMETERS + _ENCODER_SPECS)
         self._rtf = values['real_time_factor']
-        self._joint_name = values['joint_name']
         self._max_tension = config.control.max_tension
+        if values['encoder_output'] == 'can':
+            # A real encoder sends each frame on its own cycle, and encoder_driver
+            # stamps a frame on receipt: no bursts on the bus.
+            period = max(1.0 / (values['rate'] * self._rtf), MIN_TICK)
+            waking = ''
+        else:
+            # Bursts: what a wake-up costs (some 0.4 ms of rclpy) is paid once for many
+            # samples; the stamps stay on the grid whenever they go out.
+            burst, period = wake_plan(values['rate'], self._rtf, values['wake_rate'])
+            waking = (f', {1.0 / period:g} wake-ups a wall second of {burst} joint state'
+                      + ('s' if burst > 1 else ''))
         self._rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
         if any(values['initial_tensions']):
             self._rig.set_tensions(values['initial_tensions'])
@@ -97,21 +113,26 @@ class SimRig(Node):
         self._encoder = self._can_encoder(values) if values['encoder_output'] == 'can' else None
         self._joint_states = (None if self._encoder
                               else topics.publisher(self, topics.JOINT_STATES))
+        self._joint_state = (None if self._encoder
+                             else topics.JointStateRefill(values['joint_name']))
         self._clock = (topics.publisher(self, topics.CLOCK) if values['publish_clock']
                        else None)
         self._clock_period = 1.0 / values['clock_rate']
-        self._last_clock = -math.inf  # steady-clock s of the last /clock
+        self._next_clock = -math.inf  # steady-clock s from which the next /clock may go
         topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
         self._rate = values['rate']
         self._next_sample = 0
         self._published = None  # simulated time of the newest sample out
         self._lagged = 0.0  # simulated seconds the run was held back
         self._pending = collections.deque()  # (simulated time, tensions or RELEASE) to apply
-        self.create_timer(max(1.0 / (self._rate * self._rtf), MIN_TICK), self._tick,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # The grid of /clock periods starts with the timer's schedule, so that the
+        # wake-ups, always a little late on theirs, fall one to a period.
+        self._clock_origin = time.monotonic()
+        self.create_timer(period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
-            f'real-time factor {self._rtf:g}' + (', publishing /clock' if self._clock else '')
+            f'real-time factor {self._rtf:g}{waking}'
+            + (', publishing /clock' if self._clock else '')
             + (f', as CiA 406 encoder {self._encoder.node_id} on {values["can.interface"]} '
                f'{values["can.channel"]}' if self._encoder else '')
             + (', holding the link until ~/release' if self._rig.held else ''))
@@ -226,16 +247,18 @@ class SimRig(Node):
             except can.CanError as error:  # a full or failing bus: the frame is lost
                 self.get_logger().warning(f'TPDO1 not sent: {error}', throttle_duration_sec=5.0)
         else:
-            self._joint_states.publish(topics.joint_state_message(
-                self._epoch + sim_time, self._joint_name, theta, omega, self._rig.torque()))
+            self._joint_states.publish(self._joint_state.fill(
+                self._epoch + sim_time, theta, omega, self._rig.torque()))
         self._published = sim_time
 
     def _publish_clock(self):
         wall = time.monotonic()
-        if self._clock is None or self._published is None \
-                or wall - self._last_clock < self._clock_period:
+        if self._clock is None or self._published is None or wall < self._next_clock:
             return
-        self._last_clock = wall
+        # At most one /clock in each clock period of a grid (not one period after the
+        # last): wake-ups as frequent as clock_rate, jittering, still each send one.
+        periods = math.floor((wall - self._clock_origin) / self._clock_period) + 1
+        self._next_clock = self._clock_origin + periods * self._clock_period
         self._clock.publish(topics.clock_message(self._epoch + self._published))
 
 
