@@ -11,7 +11,8 @@ simulated time each, under the commanded tensions.
 - **Batch**: :func:`musculo_ros.core.batch.integrate_many` on the whole
   grid, best of two runs, at the loosest of rtol 1e-5 ... 1e-9 (atol 100x
   smaller) that keeps the end states within 1e-5 rad of the reference
-  on the sample.
+  on the sample; on each engine (NumPy; compiled, whose first call in a
+  process, compilation included, is timed too).
 - **scipy loop**: ``solve_ivp`` one trajectory at a time, LSODA and
   Radau, each at the loosest of rtol 1e-6, 1e-7, 1e-8, 1e-9 (atol 100x
   smaller) whose end states stay within 1e-5 rad of the reference on a
@@ -30,10 +31,11 @@ import time
 
 from ament_index_python.packages import get_package_share_directory
 from machine import load_average, machine_info, utc_now
-from musculo_ros.core.batch import integrate_many
+from musculo_ros.core.batch import Engine, integrate_many
 from musculo_ros.core.config import config_from_file
 from musculo_ros.core.dynamics import acceleration, PenalisedRig
 from musculo_ros.core.stability import analyse
+import numba
 import numpy as np
 from results import DEFAULT_PATH, write_section
 from scipy.integrate import solve_ivp
@@ -86,17 +88,23 @@ def main(argv=None):
     batch_rtol = RTOLS[-1]
     for rtol in BATCH_RTOLS:
         trial = integrate_many(config.geometry, dynamics, tensions, theta[sample],
-                               omega[sample], T_END, rtol=rtol, atol=rtol * 1e-2)
+                               omega[sample], T_END, rtol=rtol, atol=rtol * 1e-2,
+                               engine=Engine.NUMPY)
         if np.abs(trial.theta - reference[:, 0]).max() <= ACCURACY:
             batch_rtol = rtol
             break
-    timings = []
-    for _ in range(2):
-        start = time.perf_counter()
-        batch = integrate_many(config.geometry, dynamics, tensions, theta, omega, T_END,
-                               rtol=batch_rtol, atol=batch_rtol * 1e-2)
-        timings.append(time.perf_counter() - start)
-    batch_seconds = min(timings)
+    timings = {}
+    ends = {}
+    for engine in (Engine.COMPILED, Engine.NUMPY):
+        timings[engine] = []
+        for _ in range(3 if engine is Engine.COMPILED else 2):
+            start = time.perf_counter()
+            batch = integrate_many(config.geometry, dynamics, tensions, theta, omega, T_END,
+                                   rtol=batch_rtol, atol=batch_rtol * 1e-2, engine=engine)
+            timings[engine].append(time.perf_counter() - start)
+        ends[engine] = batch
+    batch_seconds = min(timings[Engine.NUMPY])
+    compiled = ends[Engine.COMPILED]
     batch_error = float(np.abs(batch.theta[sample] - reference[:, 0]).max())
     scipy_rows = {}
     for method in ('LSODA', 'Radau'):
@@ -125,10 +133,23 @@ def main(argv=None):
         'batch_evaluations_median': float(np.median(batch.evaluations)),
         'batch_evaluations_max': int(batch.evaluations.max()),
         'batch_evaluations_total': int(batch.evaluations.sum()),
+        'compiled_seconds': min(timings[Engine.COMPILED][1:]),
+        'compiled_first_call_seconds': timings[Engine.COMPILED][0],
+        'compiled_threads': numba.get_num_threads(),
+        'compiled_numba': numba.__version__,
+        'compiled_same_bits_as_numpy': bool(
+            np.array_equal(compiled.theta, batch.theta)
+            and np.array_equal(compiled.omega, batch.omega)
+            and np.array_equal(compiled.steps, batch.steps)),
+        'compiled_max_difference_rad': float(np.abs(compiled.theta - batch.theta).max()),
         'scipy': scipy_rows,
         'speedup_against_best_scipy': best['grid_seconds_scaled'] / batch_seconds,
     }
     write_section('batch', section, args.results)
+    print(f'compiled at rtol {batch_rtol:g} on {numba.get_num_threads()} threads: '
+          f'{section["compiled_seconds"]:.1f} s, first call (compilation included) '
+          f'{section["compiled_first_call_seconds"]:.1f} s; same bits as NumPy: '
+          f'{section["compiled_same_bits_as_numpy"]}')
     print(f'batch at rtol {batch_rtol:g}: {theta.size} trajectories x {T_END:g} s in '
           f'{batch_seconds:.1f} s '
           f'(max error {batch_error:.1e} rad on {args.sample}; evaluations median '

@@ -28,7 +28,7 @@ import time
 
 from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
                      process_cpu_seconds, utc_now)
-from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.config import config_from_parameters, wake_plan
 from musculo_ros.core.model import potential_slope
 from musculo_ros.nodes.topics import setpoint_message
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
@@ -367,6 +367,7 @@ def run_once(rate, wake_rate, duration):
     print(f'sim_rig stopped with SIGINT, exit status {status}')
     return {
         'wake_rate_hz': wake_rate,
+        'samples_per_wake_up': wake_plan(rate, 1.0, wake_rate)[0],
         'first_joint_state_after_start_s': discovery,
         'steady': timing_section(steady_figures, period, cpu_steady),
         'moving': timing_section(moving_figures, period, cpu_moving),

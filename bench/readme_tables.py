@@ -82,8 +82,8 @@ def _others(name, section):
         return [run['cpu_percent_of_core'].get('other_processes')
                 for run in section['configurations'].values() if 'error' not in run]
     if name == 'sim_rig':
-        return [section[phase].get('cpu_others_percent_of_core')
-                for phase in ('steady', 'moving')]
+        return [run[phase].get('cpu_others_percent_of_core')
+                for run in section['runs'].values() for phase in ('steady', 'moving')]
     return [section.get('cpu_others_percent_of_core')]
 
 
@@ -108,45 +108,66 @@ def model_table(section):
 
 
 def sim_rig_table(section):
-    """Return the lines of the sim_rig table."""
-    settings, steady, latency = section['settings'], section['steady'], section['latency']
+    """Return the lines of the sim_rig table: one column per wake_rate."""
+    settings = section['settings']
     rate = settings['rate_hz']
-    period_ms = 1e3 / rate
-    lost = steady['lost_in_transport']
-    stamps = steady['intervals']['header_stamps']
-    deviation = steady['stamp_interval_max_deviation_us']
-    if stamps['gaps_over_2_periods'] == 0 and deviation is not None and deviation < 1.0:
-        grid = (f'on the {period_ms:g} ms grid: every interval within '
-                f'{number(deviation * 1e3)} ns of the period')
-    else:
-        grid = (f'{stamps["gaps_over_2_periods"]} gaps over two periods; intervals '
+    runs = section['runs']
+    columns = list(runs.values())
+
+    def row(title, cell):
+        return f'| {title} | ' + ' | '.join(cell(run) for run in columns) + ' |'
+
+    def achieved(run):
+        steady = run['steady']
+        lost = steady['lost_in_transport']
+        return (f'{steady["rate_by_stamps_hz"]:.2f} Hz by stamps, '
+                f'{steady["rate_by_receipt_hz"]:.2f} Hz by receipt: '
+                f'{steady["joint_states_received"]} of {steady["publisher_sequence_span"]} '
+                'published, ' + ('none lost' if lost == 0 else f'{lost} lost'))
+
+    def grid(run):
+        stamps = run['steady']['intervals']['header_stamps']
+        deviation = run['steady']['stamp_interval_max_deviation_us']
+        if stamps['gaps_over_2_periods'] == 0 and deviation is not None and deviation < 1.0:
+            return (f'on the {1e3 / rate:g} ms grid, every interval within '
+                    f'{number(deviation * 1e3)} ns of the period')
+        return (f'{stamps["gaps_over_2_periods"]} gaps over two periods; intervals '
                 f'{spread_ms(stamps)}')
-    missed = latency['not_shown_within_timeout']
-    missed = '' if missed == 0 else f'; {missed} not shown within {latency["timeout_s"]:g} s'
+
+    def latency(run):
+        figures = run['latency']
+        missed = figures['not_shown_within_timeout']
+        missed = '' if missed == 0 else f'; {missed} not shown within {figures["timeout_s"]:g} s'
+        return (f'{spread_ms(figures["publish_to_callback"], 1.0, "ms")} '
+                f'({figures["setpoints"]} setpoints{missed})')
+
+    def rtf(run):
+        steady = run['steady']
+        return (f'{steady["real_time_factor_steady_clock"]:.6f}; stamp − write time drifts '
+                f'{number(steady["stamp_minus_dds_write_drift_ms_per_min"], 2)} ms/min')
+
+    def cpu(run):
+        return (f'**{run["steady"]["cpu_sim_rig_percent_of_core"]:.0f} %** at rest, '
+                f'{run["moving"]["cpu_sim_rig_percent_of_core"]:.0f} % while moving')
+
     return [
         f'`bench/bench_sim_rig.py` (sim_rig at {rate:g} Hz, real-time factor '
-        f'{settings["real_time_factor"]:g}, {settings["duration_s"]:g} s, one subscriber in '
-        f'another process over loopback DDS) on {machine_line(section)}:',
+        f'{settings["real_time_factor"]:g}, {settings["duration_s"]:g} s a run, one subscriber '
+        f'in another process over loopback DDS) on {machine_line(section)}:',
         '',
-        '| what | figure |',
-        '|---|---|',
-        f'| achieved rate | {steady["rate_by_stamps_hz"]:.2f} Hz by stamps, '
-        f'{steady["rate_by_receipt_hz"]:.2f} Hz by receipt: {steady["joint_states_received"]} '
-        f'of {steady["publisher_sequence_span"]} samples published, '
-        + ('none lost |' if lost == 0 else f'{lost} lost |'),
-        f'| sample stamps | {grid} |',
-        f'| write period (sim_rig → DDS) | {spread_ms(steady["intervals"]["dds_write"])} |',
-        f'| receive period (subscriber callback) | '
-        f'{spread_ms(steady["intervals"]["callback_receipt"])} |',
-        f'| real-time factor | {steady["real_time_factor_steady_clock"]:.6f} (stamp span / '
-        f'wall span); stamp − write time drifts '
-        f'{number(steady["stamp_minus_dds_write_drift_ms_per_min"], 2)} ms/min |',
-        f'| setpoint publish → first joint state reflecting it | '
-        f'{spread_ms(latency["publish_to_callback"], 1.0, "ms")} '
-        f'({latency["setpoints"]} setpoints{missed}) |',
-        f'| CPU | sim_rig {steady["cpu_sim_rig_percent_of_core"]:.0f} % of one core at '
-        f'{rate:g} Hz (at rest), {section["moving"]["cpu_sim_rig_percent_of_core"]:.0f} % '
-        'while moving |',
+        '| what | ' + ' | '.join(
+            f'wake_rate {run["wake_rate_hz"]:g} Hz ({run["samples_per_wake_up"]} a wake-up)'
+            for run in columns) + ' |',
+        '|---|' + '---|' * len(columns),
+        row('CPU of sim_rig (% of one core)', cpu),
+        row('achieved rate', achieved),
+        row('sample stamps', grid),
+        row('write period (sim_rig → DDS)',
+            lambda run: spread_ms(run['steady']['intervals']['dds_write'])),
+        row('receive period (subscriber callback)',
+            lambda run: spread_ms(run['steady']['intervals']['callback_receipt'])),
+        row('real-time factor (stamp span / wall span)', rtf),
+        row('setpoint publish → first joint state reflecting it', latency),
     ]
 
 
@@ -256,6 +277,14 @@ def batch_table(section):
         f'{number(section["batch_evaluations_median"])} | '
         f'{section["batch_max_error_rad"]:.1e} rad |',
     ]
+    if 'compiled_seconds' in section:
+        same = ('the same bits as NumPy' if section['compiled_same_bits_as_numpy'] else
+                f'{section["compiled_max_difference_rad"]:.1e} rad from NumPy')
+        rows.append(f'| `integrate_many` compiled (numba {section["compiled_numba"]}, '
+                    f'{section["compiled_threads"]} threads) | {section["batch_rtol"]:g} | '
+                    f'{number(section["compiled_seconds"])} s '
+                    f'({number(section["compiled_first_call_seconds"])} s with the '
+                    f'compilation) | {number(section["batch_evaluations_median"])} | {same} |')
     for method, row in section['scipy'].items():
         rows.append(f'| scipy `solve_ivp` {method}, one trajectory at a time | {row["rtol"]:g} | '
                     f'{number(row["grid_seconds_scaled"])} s (scaled) | '

@@ -19,11 +19,24 @@ spread over the whole array. The penalty is only continuous where the
 link touches a limit: the error control shortens the steps around the
 kink, which an explicit method of order 5 handles at the tolerances
 used here (tested against a reference that restarts at every crossing).
+
+A large batch (:data:`COMPILED_FROM` trajectories or more) runs instead
+on :attr:`Engine.COMPILED`: the same method, step control and order of
+operations, compiled by numba, one trajectory after another on every
+core (``prange``), each step calling the simulator's
+:func:`musculo_ros.core.dynamics.peq_derivative` compiled (the model's
+``acceleration`` for one state, to the bit). It gives the NumPy engine's
+results (a test compares them) three to four times faster on two cores,
+after a compilation of some seconds in each process: not worth it for a
+small batch, and never paid by a node (nothing imports numba until a
+large batch asks for it). Without numba every batch runs on NumPy.
 """
 
 from dataclasses import dataclass
+import enum
+import math
 
-from musculo_ros.core.dynamics import acceleration
+from musculo_ros.core.dynamics import acceleration, peq_derivative, ScalarModel
 import numpy as np
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2).
@@ -62,18 +75,49 @@ class BatchResult:
         return 6 * (self.steps + self.rejected) + 1
 
 
+class Engine(enum.Enum):
+    """What runs a batch."""
+
+    NUMPY = 'numpy'  # vectorised across the trajectories
+    COMPILED = 'compiled'  # numba, one trajectory at a time on every core
+
+
+# Trajectories from which a batch runs compiled by default: a compilation of
+# about 3 s (5 s on a loaded machine) against some 0.3 ms saved a trajectory.
+COMPILED_FROM = 10000
+
+
+def default_engine(count):
+    """Return the engine for a batch of ``count`` trajectories (NumPy without numba)."""
+    if count < COMPILED_FROM:
+        return Engine.NUMPY
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return Engine.NUMPY
+    return Engine.COMPILED
+
+
 def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-9,
-                   atol=1e-11, first_step=1e-4, max_step=0.05, max_steps=10 ** 6):
+                   atol=1e-11, first_step=1e-4, max_step=0.05, max_steps=10 ** 6,
+                   engine=None):
     """
     Integrate eq:peq from every (theta0[i], omega0[i]) to ``t_end`` under ``tensions``.
 
-    Returns a :class:`BatchResult`. Raises RuntimeError if a trajectory
-    needs more than ``max_steps`` steps (it would stall the batch).
+    Returns a :class:`BatchResult`. ``engine`` (an :class:`Engine`;
+    default :func:`default_engine`) only decides how fast. Raises
+    RuntimeError if a trajectory needs more than ``max_steps`` steps (it
+    would stall the batch).
     """
     theta = np.array(theta0, dtype=float).ravel()
     omega = np.broadcast_to(np.asarray(omega0, dtype=float), theta.shape).copy()
     count = theta.size
     tensions = np.asarray(tensions, dtype=float)
+    if (engine or default_engine(count)) is Engine.COMPILED:
+        constants = ScalarModel(geometry, dynamics).constants(tensions)
+        return _integrate_compiled(theta, omega, float(t_end), constants, float(rtol),
+                                   float(atol), float(first_step), float(max_step),
+                                   int(max_steps))
     t = np.zeros(count)
     h = np.full(count, float(first_step))
     previous_error = np.ones(count)
@@ -128,4 +172,106 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
         rejected[active[~accept]] += 1
         h[active] = np.minimum(step * factor, max_step)
         active = active[t[active] < t_end]
+    return BatchResult(theta, omega, steps, rejected)
+
+
+# --- the compiled engine -------------------------------------------------------------
+# Written out stage by stage, each sum in the order of the NumPy engine's, so that the
+# two give the same bits; compiled on first use (see _compiled).
+
+_A21, = _A[1]
+_A31, _A32 = _A[2]
+_A41, _A42, _A43 = _A[3]
+_A51, _A52, _A53, _A54 = _A[4]
+_A61, _A62, _A63, _A64, _A65 = _A[5]
+_B1, _, _B3, _B4, _B5, _B6 = _B
+_E1, _, _E3, _E4, _E5, _E6, _E7 = _E
+
+
+def _one_trajectory(rhs, theta, omega, t_end, constants, rtol, atol, first_step, max_step,
+                    max_steps):
+    """Integrate one trajectory as integrate_many does; return (theta, omega, steps, rejected)."""
+    t = 0.0
+    h = first_step
+    previous_error = 1.0
+    steps = rejected = 0
+    kt1, ko1 = rhs(theta, omega, constants)
+    while t < t_end:
+        if steps + rejected > max_steps:
+            return theta, omega, steps, rejected, False
+        step = min(h, t_end - t)
+        kt2, ko2 = rhs(theta + step * (_A21 * kt1), omega + step * (_A21 * ko1), constants)
+        kt3, ko3 = rhs(theta + step * (_A31 * kt1 + _A32 * kt2),
+                       omega + step * (_A31 * ko1 + _A32 * ko2), constants)
+        kt4, ko4 = rhs(theta + step * (_A41 * kt1 + _A42 * kt2 + _A43 * kt3),
+                       omega + step * (_A41 * ko1 + _A42 * ko2 + _A43 * ko3), constants)
+        kt5, ko5 = rhs(theta + step * (_A51 * kt1 + _A52 * kt2 + _A53 * kt3 + _A54 * kt4),
+                       omega + step * (_A51 * ko1 + _A52 * ko2 + _A53 * ko3 + _A54 * ko4),
+                       constants)
+        kt6, ko6 = rhs(theta + step * (_A61 * kt1 + _A62 * kt2 + _A63 * kt3 + _A64 * kt4
+                                       + _A65 * kt5),
+                       omega + step * (_A61 * ko1 + _A62 * ko2 + _A63 * ko3 + _A64 * ko4
+                                       + _A65 * ko5), constants)
+        new_theta = theta + step * (_B1 * kt1 + _B3 * kt3 + _B4 * kt4 + _B5 * kt5 + _B6 * kt6)
+        new_omega = omega + step * (_B1 * ko1 + _B3 * ko3 + _B4 * ko4 + _B5 * ko5 + _B6 * ko6)
+        kt7, ko7 = rhs(new_theta, new_omega, constants)
+        err_t = step * (_E1 * kt1 + _E3 * kt3 + _E4 * kt4 + _E5 * kt5 + _E6 * kt6 + _E7 * kt7)
+        err_o = step * (_E1 * ko1 + _E3 * ko3 + _E4 * ko4 + _E5 * ko5 + _E6 * ko6 + _E7 * ko7)
+        scale_t = atol + rtol * max(abs(theta), abs(new_theta))
+        scale_o = atol + rtol * max(abs(omega), abs(new_omega))
+        error = math.sqrt(0.5 * ((err_t / scale_t) ** 2 + (err_o / scale_o) ** 2))
+        safe_error = max(error, 1e-10)
+        if error <= 1.0:
+            factor = _SAFETY * safe_error ** -_ALPHA * previous_error ** _BETA
+            factor = min(max(factor, _MIN_FACTOR), _MAX_FACTOR)
+            theta, omega = new_theta, new_omega
+            kt1, ko1 = kt7, ko7
+            t = t_end if step >= t_end - t else t + step
+            previous_error = max(error, 1e-4)
+            steps += 1
+        else:
+            factor = min(max(_SAFETY * safe_error ** -0.2, _MIN_FACTOR), 1.0)
+            rejected += 1
+        h = min(step * factor, max_step)
+    return theta, omega, steps, rejected, True
+
+
+_COMPILED = {}
+
+
+def _compiled():
+    """Return the compiled batch function, compiling it on the first call in this process."""
+    if not _COMPILED:
+        import numba
+        rhs = numba.njit(peq_derivative)
+        one = numba.njit(_one_trajectory)
+        prange = numba.prange
+
+        @numba.njit(parallel=True)
+        def run(theta0, omega0, t_end, constants, rtol, atol, first_step, max_step,
+                max_steps):
+            count = theta0.size
+            theta, omega = np.empty(count), np.empty(count)
+            steps, rejected = np.empty(count, np.int64), np.empty(count, np.int64)
+            finished = np.empty(count, np.bool_)
+            for i in prange(count):
+                theta[i], omega[i], steps[i], rejected[i], finished[i] = one(
+                    rhs, theta0[i], omega0[i], t_end, constants, rtol, atol, first_step,
+                    max_step, max_steps)
+            return theta, omega, steps, rejected, finished
+        _COMPILED['run'] = run
+        _COMPILED['chunks'] = numba.parallel_chunksize
+    return _COMPILED['run'], _COMPILED['chunks']
+
+
+def _integrate_compiled(theta, omega, t_end, constants, rtol, atol, first_step, max_step,
+                        max_steps):
+    run, chunks = _compiled()
+    # Small chunks: the stiff trajectories (in contact with a limit) lie together in a
+    # grid, and one core must not get them all.
+    with chunks(64):
+        theta, omega, steps, rejected, finished = run(theta, omega, t_end, constants, rtol,
+                                                      atol, first_step, max_step, max_steps)
+    if not finished.all():
+        raise RuntimeError(f'a trajectory needed more than {max_steps} steps')
     return BatchResult(theta, omega, steps, rejected)

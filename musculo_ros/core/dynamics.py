@@ -54,62 +54,61 @@ def acceleration(geometry, dynamics, tensions, theta, omega):
     return -generalised_force / dynamics.inertia
 
 
-class ScalarModel:
+def peq_derivative(theta, omega, constants):
     """
-    eq:peq for a single state in plain floats: :func:`acceleration` without NumPy.
+    Return ``(theta', theta'')`` of eq:peq for one state, in plain floats.
 
-    The same operations in the same order as the vectorised model
-    (:meth:`musculo_ros.core.model.RigGeometry.segment_length_derivatives`,
-    :func:`acceleration`), so that the two agree to the last bit where
-    NumPy's and the C library's sine agree (a test checks it).
+    :func:`acceleration` for a single (theta, omega), written with
+    :mod:`math` on floats so that it runs as it is in the interpreter (the
+    simulator's integrator) and compiled by numba (the batch integrator):
+    the same operations in the same order as the vectorised model, so the
+    two agree to the last bit where NumPy's and the C library's sine do (a
+    test checks it). ``constants`` is :attr:`ScalarModel.constants` for
+    one geometry, dynamics and tensions.
     """
+    (a0, a1, a2, a3, b0, b1, b2, b3, p0, p1, p2, p3, f1, f2, mu, inertia, eps, theta_min,
+     theta_max) = constants
+    half = theta / 2.0
+    j1 = (a0 * math.cos(half + p0) / (2.0 * math.sqrt(b0 + 2.0 * a0 * math.sin(half + p0)))
+          + a1 * math.cos(half + p1) / (2.0 * math.sqrt(b1 + 2.0 * a1 * math.sin(half + p1))))
+    j2 = (a2 * math.cos(half + p2) / (2.0 * math.sqrt(b2 + 2.0 * a2 * math.sin(half + p2)))
+          + a3 * math.cos(half + p3) / (2.0 * math.sqrt(b3 + 2.0 * a3 * math.sin(half + p3))))
+    over = theta - theta_max
+    under = theta_min - theta
+    penalty = ((over if over > 0.0 else 0.0) - (under if under > 0.0 else 0.0)) / eps
+    return omega, -(mu * omega + (j1 * f1 + j2 * f2) + penalty) / inertia
+
+
+class ScalarModel:
+    """eq:peq of one geometry and dynamics as :func:`peq_derivative` takes it."""
 
     def __init__(self, geometry, dynamics):
         a, b, c = geometry.coefficients()
         # The constants of fdef, as RigGeometry computes them: A = b sqrt(a^2 + c^2),
         # B = a^2 + b^2 + c^2, and alpha.
-        self._big_a = tuple((b * np.hypot(a, c)).tolist())
-        self._big_b = tuple((a * a + b * b + c * c).tolist())
-        self._alpha = tuple(geometry.alphas().tolist())
-        self.dynamics = dynamics
+        self._fdef = tuple((b * np.hypot(a, c)).tolist() + (a * a + b * b + c * c).tolist()
+                           + geometry.alphas().tolist())
+        self._dynamics = (dynamics.viscosity, dynamics.inertia, dynamics.penalty_epsilon,
+                          dynamics.theta_min, dynamics.theta_max)
+
+    def constants(self, tensions):
+        """Return the ``constants`` of :func:`peq_derivative` under tensions (F1, F2) in N."""
+        return self._fdef + (float(tensions[0]), float(tensions[1])) + self._dynamics
 
     def potential_slope(self, theta, tensions):
         """P'(theta) = <J(theta), F> in N m for one angle (rad) and tensions (F1, F2) in N."""
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3) = (
-            self._big_a, self._big_b, self._alpha)
-        half = theta / 2.0
-        sin, cos, sqrt = math.sin, math.cos, math.sqrt
-        j1 = (a0 * cos(half + p0) / (2.0 * sqrt(b0 + 2.0 * a0 * sin(half + p0)))
-              + a1 * cos(half + p1) / (2.0 * sqrt(b1 + 2.0 * a1 * sin(half + p1))))
-        j2 = (a2 * cos(half + p2) / (2.0 * sqrt(b2 + 2.0 * a2 * sin(half + p2)))
-              + a3 * cos(half + p3) / (2.0 * sqrt(b3 + 2.0 * a3 * sin(half + p3))))
-        return j1 * tensions[0] + j2 * tensions[1]
+        # theta'' at rest and without viscosity or penalty is -P'/I: undo the division
+        # exactly by asking with I = 1 (and the limits out of reach).
+        constants = self._fdef + (float(tensions[0]), float(tensions[1]), 0.0, 1.0, 1.0,
+                                  -math.inf, math.inf)
+        return -peq_derivative(theta, 0.0, constants)[1]
 
     def derivative(self, tensions):
-        """
-        Return the right-hand side of eq:peq under ``tensions`` (F1, F2) in N.
-
-        A function ``(theta, omega) -> (theta', theta'')`` of plain floats,
-        a closure over the constants: the integrator calls it 16 times a step.
-        """
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3) = (
-            self._big_a, self._big_b, self._alpha)
-        f1, f2 = (float(f) for f in tensions)
-        dyn = self.dynamics
-        mu, inertia, eps = dyn.viscosity, dyn.inertia, dyn.penalty_epsilon
-        theta_min, theta_max = dyn.theta_min, dyn.theta_max
-        sin, cos, sqrt = math.sin, math.cos, math.sqrt
+        """Return ``(theta, omega) -> (theta', theta'')`` under tensions (F1, F2) in N."""
+        constants = self.constants(tensions)
 
         def rhs(theta, omega):
-            half = theta / 2.0
-            j1 = (a0 * cos(half + p0) / (2.0 * sqrt(b0 + 2.0 * a0 * sin(half + p0)))
-                  + a1 * cos(half + p1) / (2.0 * sqrt(b1 + 2.0 * a1 * sin(half + p1))))
-            j2 = (a2 * cos(half + p2) / (2.0 * sqrt(b2 + 2.0 * a2 * sin(half + p2)))
-                  + a3 * cos(half + p3) / (2.0 * sqrt(b3 + 2.0 * a3 * sin(half + p3))))
-            over = theta - theta_max
-            under = theta_min - theta
-            penalty = ((over if over > 0.0 else 0.0) - (under if under > 0.0 else 0.0)) / eps
-            return omega, -(mu * omega + (j1 * f1 + j2 * f2) + penalty) / inertia
+            return peq_derivative(theta, omega, constants)
         return rhs
 
 
