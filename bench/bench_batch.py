@@ -93,15 +93,15 @@ def main(argv=None):
         if np.abs(trial.theta - reference[:, 0]).max() <= ACCURACY:
             batch_rtol = rtol
             break
-    timings = {}
-    ends = {}
+    timings, cpu_seconds, ends = {}, {}, {}
     for engine in (Engine.COMPILED, Engine.NUMPY):
         timings[engine] = []
         for _ in range(3 if engine is Engine.COMPILED else 2):
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             batch = integrate_many(config.geometry, dynamics, tensions, theta, omega, T_END,
                                    rtol=batch_rtol, atol=batch_rtol * 1e-2, engine=engine)
             timings[engine].append(time.perf_counter() - start)
+            cpu_seconds[engine] = time.process_time() - cpu  # of every thread, the last run
         ends[engine] = batch
     batch_seconds = min(timings[Engine.NUMPY])
     compiled = ends[Engine.COMPILED]
@@ -134,6 +134,8 @@ def main(argv=None):
         'batch_evaluations_max': int(batch.evaluations.max()),
         'batch_evaluations_total': int(batch.evaluations.sum()),
         'compiled_seconds': min(timings[Engine.COMPILED][1:]),
+        'compiled_cpu_seconds': cpu_seconds[Engine.COMPILED],
+        'batch_cpu_seconds': cpu_seconds[Engine.NUMPY],
         'compiled_first_call_seconds': timings[Engine.COMPILED][0],
         'compiled_threads': numba.get_num_threads(),
         'compiled_numba': numba.__version__,
@@ -148,7 +150,9 @@ def main(argv=None):
     write_section('batch', section, args.results)
     print(f'compiled at rtol {batch_rtol:g} on {numba.get_num_threads()} threads: '
           f'{section["compiled_seconds"]:.1f} s, first call (compilation included) '
-          f'{section["compiled_first_call_seconds"]:.1f} s; same bits as NumPy: '
+          f'{section["compiled_first_call_seconds"]:.1f} s, CPU '
+          f'{section["compiled_cpu_seconds"]:.1f} s (NumPy: {section["batch_cpu_seconds"]:.1f} s)'
+          f'; same bits as NumPy: '
           f'{section["compiled_same_bits_as_numpy"]}')
     print(f'batch at rtol {batch_rtol:g}: {theta.size} trajectories x {T_END:g} s in '
           f'{batch_seconds:.1f} s '

@@ -284,7 +284,9 @@ def batch_table(section):
                     f'{section["compiled_threads"]} threads) | {section["batch_rtol"]:g} | '
                     f'{number(section["compiled_seconds"])} s '
                     f'({number(section["compiled_first_call_seconds"])} s with the '
-                    f'compilation) | {number(section["batch_evaluations_median"])} | {same} |')
+                    f'compilation; CPU {number(section.get("compiled_cpu_seconds"))} s of '
+                    f'all threads, NumPy {number(section.get("batch_cpu_seconds"))} s) | '
+                    f'{number(section["batch_evaluations_median"])} | {same} |')
     for method, row in section['scipy'].items():
         rows.append(f'| scipy `solve_ivp` {method}, one trajectory at a time | {row["rtol"]:g} | '
                     f'{number(row["grid_seconds_scaled"])} s (scaled) | '

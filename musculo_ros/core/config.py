@@ -103,7 +103,7 @@ SIM_RIG_PARAMETERS = (
     ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
     ParamSpec('clock_rate', 100.0, 'Hz',
               'most /clock messages per second of wall time (each carries the newest '
-              'sample time)', 1.0, 1000.0),
+              'sample time; one a wake-up at most, see wake_rate)', 1.0, 1000.0),
     ParamSpec('initial_tensions', [0.0, 0.0], 'N',
               'tensions [F1, F2] applied from t = 0 until the first setpoint (default: limp)'),
     ParamSpec('encoder_output', 'joint_states', '-',
