@@ -96,3 +96,5 @@ def test_a_wake_plan_beyond_the_largest_burst_names_wake_rate():
     with pytest.raises(InvalidParameter, match='wake_rate: 1.9 Hz would publish 527 joint '
                                                'states a wake-up'):
         wake_plan(1000.0, 1.0, 1.9)
+    with pytest.raises(InvalidParameter, match='lower rate or real_time_factor'):
+        wake_plan(10000.0, 100.0, 1000.0)

@@ -123,6 +123,7 @@ SIM_RIG_PARAMETERS = (
 # /joint_states queue keeps (nodes.topics.JOINT_STATE_DEPTH), so that a burst
 # leaves a subscriber the other half for the time it is busy elsewhere.
 MAX_BURST = 500
+_WAKE_RATE = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'wake_rate')
 
 # The CAN bus, shared by encoder_driver and by sim_rig on encoder_output:=can.
 CAN_PARAMETERS = (
@@ -316,11 +317,13 @@ def wake_plan(rate, real_time_factor, wake_rate):
     # The fewest whole samples per wake-up (1e-9: 1000 / 100 is 10, not 11).
     burst = max(1, math.ceil(per_wall_second / wake_rate - 1e-9))
     if burst > MAX_BURST:
+        least = per_wall_second / MAX_BURST
+        remedy = (f'use at least {least:g} Hz' if least <= _WAKE_RATE.maximum
+                  else 'lower rate or real_time_factor')
         raise InvalidParameter('wake_rate', f'{wake_rate:g} Hz would publish {burst} joint states '
                                             f'a wake-up (rate x real_time_factor = '
                                             f'{per_wall_second:g} a wall second), more than '
-                                            f'the {MAX_BURST} a burst may hold: use at least '
-                                            f'{per_wall_second / MAX_BURST:g} Hz')
+                                            f'the {MAX_BURST} a burst may hold: {remedy}')
     return burst, burst / per_wall_second
 
 

@@ -18,13 +18,14 @@ from scipy: the simulator asks for one state a millisecond, and scipy's
 ``DOP853`` (NumPy arrays of two elements, a dense-output object per query)
 spent about 60 us of interpreter and NumPy overhead on each, at rest as
 much as moving. The same method on floats with :mod:`math` costs a few
-microseconds a query and about 0.1 ms a step, with nothing to compile at
+microseconds a query and 0.1-0.2 ms a step, with nothing to compile at
 start-up (a JIT such as numba would add seconds to every node start on a
 loaded machine, for a gain the node does not need). The tableau is
 scipy's own (:mod:`scipy.integrate._ivp.dop853_coefficients`, Hairer's
 DOP853), and so are the error norm, step-size control and first-step
-choice; the right-hand side is :class:`ScalarModel`, the model's
-:func:`acceleration` for one state, tested against it.
+choice; the right-hand side is :func:`peq_derivative`, the model's
+:func:`acceleration` for one state, tested against it (and compiled by
+:mod:`musculo_ros.core.batch` for large batches).
 """
 
 import math

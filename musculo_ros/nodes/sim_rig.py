@@ -35,9 +35,8 @@ wake-up at 1000 Hz and the default 100 Hz): a wake-up of the executor
 costs far more than a publish. On CAN it wakes for every frame instead,
 as a real encoder sends each on its own cycle. No callback integrates for
 longer than ``_TICK_BUDGET``, so the node always answers setpoints and
-signals; a simulation that
-cannot keep up (a stiff contact, a loaded machine) slows down, says so,
-and never skips a sample.
+signals; a simulation that cannot keep up (a stiff contact, a loaded
+machine) slows down, says so, and never skips a sample.
 """
 
 import collections
