@@ -43,14 +43,9 @@ report: build
 # bench/readme_tables.py prints the README's speed tables from that file.
 bench: build
 	$(IN_INSTALL) python bench/bench_model.py
-	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} python bench/bench_sim_rig.py
-	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} \
-	    python bench/bench_closed_loop_load.py
-	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( RANDOM % 100 + 1 ))} \
-	    python bench/bench_encoder_driver.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_sim_rig.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_closed_loop_load.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_encoder_driver.py
 	$(IN_INSTALL) python bench/bench_batch.py
 	$(IN_INSTALL) python bench/bench_mujoco.py
 	$(IN_INSTALL) python bench/readme_tables.py

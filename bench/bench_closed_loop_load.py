@@ -45,8 +45,8 @@ import sys
 import time
 
 from ament_index_python.packages import get_package_share_directory
-from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
-                     process_cpu_seconds, utc_now)
+from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
+                     other_cpu_seconds, process_cpu_seconds, utc_now)
 from musculo_ros.core.config import SIM_RIG_PARAMETERS
 from musculo_ros.tools.closed_loop import (Interrupted, new_session, NodeProcess, Observer,
                                            ros_arguments)
@@ -260,6 +260,7 @@ def print_table(runs, duration, settle, params_file):
 
 def main(argv=None):
     """Run the benchmark, print its figures and write them; return the exit status."""
+    claim_own_domain()  # before any node starts: they inherit it
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--duration', type=float, default=15.0,
                         help='wall seconds of the measurement window (default 15)')

@@ -73,8 +73,8 @@ import time
 
 import can
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
-from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
-                     process_cpu_seconds, utc_now)
+from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
+                     other_cpu_seconds, process_cpu_seconds, utc_now)
 from musculo_ros.can.bus import MAX_BATCH
 from musculo_ros.nodes import topics
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
@@ -709,6 +709,7 @@ def print_summary(figures, costs, settings, limit):
 
 def main(argv=None):
     """Run the benchmark, print its figures and write them; return the exit status."""
+    claim_own_domain()  # before any node starts: they inherit it
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--duration', type=float, default=60.0,
                         help='seconds of frames to send (default 60)')

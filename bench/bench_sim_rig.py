@@ -26,8 +26,8 @@ import os
 import sys
 import time
 
-from machine import (cpu_seconds, load_average, machine, machine_info, other_cpu_seconds,
-                     process_cpu_seconds, utc_now)
+from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
+                     other_cpu_seconds, process_cpu_seconds, utc_now)
 from musculo_ros.core.config import config_from_parameters, wake_plan
 from musculo_ros.core.model import potential_slope
 from musculo_ros.nodes.topics import setpoint_message
@@ -378,6 +378,7 @@ def run_once(rate, wake_rate, duration):
 
 def main(argv=None):
     """Run the benchmark and print its figures; return the exit status."""
+    claim_own_domain()  # before any node starts: they inherit it
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--duration', type=float, default=30.0,
                         help='seconds of joint states to record in each run (default 30)')

@@ -133,3 +133,11 @@ def other_cpu_seconds(before, after, exclude):
     """
     return sum(after[key] - seconds for key, seconds in before.items()
                if key in after and key[0] not in exclude)
+
+
+def claim_own_domain():
+    """Give this benchmark a DDS domain no other run on the machine holds, unless one is set."""
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        from musculo_ros.tools.domains import claim_domain
+        os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
+    return int(os.environ['ROS_DOMAIN_ID'])

@@ -3,7 +3,8 @@
 # Run inside the install tree (source install/setup.bash first; `make demo` does).
 set -euo pipefail
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 100 + 1 ))}"
+# ROS_DOMAIN_ID: as given, or one that no other run on this machine holds
+# (closed_loop_demo claims it).
 # Where `ros2 run musculo_ros <exe>` looks: <prefix>/lib/musculo_ros.
 prefix=$(python -c 'from ament_index_python.packages import get_package_prefix as p; print(p("musculo_ros"))')
 # Every case is recorded into a bag of its own under log/demo-bags/ and analysed.

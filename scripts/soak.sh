@@ -18,8 +18,9 @@
 #     SOAK_TEST_TIMEOUT  seconds before a test run is killed (default 900)
 #     SOAK_DIR           output directory, must be new or empty
 #                        (default log/soak-<date>-<time>)
-#     ROS_DOMAIN_ID      if set, every run uses it; otherwise each run draws
-#                        its own domain in 1..100
+#     ROS_DOMAIN_ID      if set, every run uses it; otherwise each run claims
+#                        a domain in 1..100 that no other run on the machine
+#                        holds (musculo_ros/tools/domains.py)
 #
 # Four sets, in this order: demo, demo+hog, tests, tests+hog. A "+hog" set runs
 # beside one `python3 -c 'while True: pass'`, started before the set and killed
@@ -28,9 +29,9 @@
 #
 # Every run has a fresh directory, SOAK_DIR/<set>/<NN>/, which is also its
 # MUSCULO_ROS_LOG_DIR and TMPDIR (so the nodes' *.log files land there); its
-# stdout and stderr go to output.txt there. Each run gets ROS_DOMAIN_ID,
-# ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and, for tests, MUSCULO_ROS_TEST_DOMAIN
-# set to the same domain. Each run is in a session of its own under `timeout`;
+# stdout and stderr go to output.txt there. Each run gets
+# ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and, with a fixed ROS_DOMAIN_ID, that
+# domain (for tests also as MUSCULO_ROS_TEST_DOMAIN). Each run is in a session of its own under `timeout`;
 # whatever is left of that session when the run ends (or times out) is killed.
 #
 # Output: one line per run as it finishes, with the tail of output.txt and of
@@ -157,12 +158,14 @@ run_one() {
     local dir domain start end wall rc status note='' leftover
     dir=$soak_dir/$set/$(printf '%02d' "$index")
     mkdir -p "$dir"
-    domain=${fixed_domain:-$(( RANDOM % 100 + 1 ))}
+    domain=${fixed_domain:-claimed}
     local -a run_env=(
-        MUSCULO_ROS_LOG_DIR="$dir" TMPDIR="$dir"
-        ROS_DOMAIN_ID="$domain" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+        MUSCULO_ROS_LOG_DIR="$dir" TMPDIR="$dir" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
     )
-    [[ $set != tests* ]] || run_env+=(MUSCULO_ROS_TEST_DOMAIN="$domain")
+    if [[ -n $fixed_domain ]]; then
+        run_env+=(ROS_DOMAIN_ID="$domain")
+        [[ $set != tests* ]] || run_env+=(MUSCULO_ROS_TEST_DOMAIN="$domain")
+    fi
 
     start=$(date +%s.%N)
     # A background child of a non-interactive shell is no group leader, so
@@ -192,7 +195,7 @@ run_one() {
     fi
     (( !interrupted )) || note+=' (interrupted)'
     (( leftover == 0 )) || note+=" (killed $leftover leftover processes: leftover.txt)"
-    printf '%-10s %3d/%-3d %-4s exit=%-3d %9ss  domain=%d%s\n' \
+    printf '%-10s %3d/%-3d %-4s exit=%-3d %9ss  domain=%s%s\n' \
         "$set" "$index" "$count" "$status" "$rc" "$wall" "$domain" "$note"
     printf '%s\t%d\t%s\t%d\t%s\t%d\t%d\t%s\n' \
         "$set" "$index" "$status" "$rc" "$wall" "$domain" "$leftover" "$dir" >>"$runs_tsv"

@@ -2,7 +2,6 @@
 
 import os
 import pathlib
-import random
 
 import pytest
 
@@ -13,11 +12,14 @@ PAPER_CASES = ('paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'pa
 def pytest_configure(config):
     # Every run talks DDS on loopback only, in a domain of its own, so that
     # parallel runs (and other developers' runs) never see each other.
+    # The domain is claimed, not drawn: a soak, a benchmark or a second test
+    # run on the same machine never shares it (musculo_ros/tools/domains.py).
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if 'MUSCULO_ROS_TEST_DOMAIN' in os.environ:
         os.environ['ROS_DOMAIN_ID'] = os.environ['MUSCULO_ROS_TEST_DOMAIN']
     else:
-        os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 100))
+        from musculo_ros.tools.domains import claim_domain
+        os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 
 
 @pytest.fixture(scope='session')

@@ -22,7 +22,6 @@ import argparse
 import math
 import os
 import pathlib
-import random
 import signal
 import sys
 
@@ -96,7 +95,9 @@ def main(argv=None):
         print(f'closed_loop_demo: error: {error}', file=sys.stderr)
         return 2
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        from musculo_ros.tools.domains import claim_domain
+        os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
     stop = _StopRequest()
     # Imported only now: rclpy reads the DDS environment when it loads.
     import rclpy
