@@ -181,6 +181,9 @@ def _batch_rows(config, tensions, theta, omega, sample, reference):
             found['checkpoints'] = {'rtol': rtol, 'end_error_rad': end,
                                     'checkpoint_error_rad': along}
             break
+    # The grid is large enough for the compiled engine, whose first call in a
+    # process compiles it (bench_batch times that call apart): not part of a run.
+    integrate_many(config.geometry, config.dynamics, tensions, theta, omega, 1e-3)
     timed = {}
     for row in found.values():
         rtol = row['rtol']

@@ -301,8 +301,13 @@ def batch_table(section):
         rows.append(f'| scipy `solve_ivp` {method}, one trajectory at a time | {row["rtol"]:g} | '
                     f'{number(row["grid_seconds_scaled"])} s (scaled) | '
                     f'{number(row["evaluations_median"])} | {row["max_error_rad"]:.1e} rad |')
-    rows += ['', f'Speed-up against the best scipy loop: '
-                 f'{number(section["speedup_against_best_scipy"])}x.']
+    best_scipy = section['speedup_against_best_scipy'] * section['batch_seconds']
+    compiled = ('' if 'compiled_seconds' not in section else
+                f'; compiled {number(best_scipy / section["compiled_seconds"])}x '
+                f'({number(best_scipy / section["compiled_first_call_seconds"])}x with its '
+                'compilation)')
+    rows += ['', f'Speed-up against the best scipy loop: NumPy '
+                 f'{number(section["speedup_against_best_scipy"])}x{compiled}.']
     return rows
 
 

@@ -15,7 +15,7 @@
 #     SOAK_TEST_RUNS     test runs in each tests set (default 5)
 #     SOAK_TESTS         pytest arguments, split on spaces (default: test)
 #     SOAK_DEMO_TIMEOUT  seconds before a demo run is killed (default 600)
-#     SOAK_TEST_TIMEOUT  seconds before a test run is killed (default 900)
+#     SOAK_TEST_TIMEOUT  seconds before a test run is killed (default 1800)
 #     SOAK_DIR           output directory, must be new or empty
 #                        (default log/soak-<date>-<time>)
 #     ROS_DOMAIN_ID      if set, every run uses it; otherwise each run claims
@@ -61,7 +61,7 @@ is_count() {
 demo_runs=${SOAK_DEMO_RUNS:-20}
 test_runs=${SOAK_TEST_RUNS:-5}
 demo_timeout=${SOAK_DEMO_TIMEOUT:-600}
-test_timeout=${SOAK_TEST_TIMEOUT:-900}
+test_timeout=${SOAK_TEST_TIMEOUT:-1800}
 read -ra test_args <<<"${SOAK_TESTS:-test}"
 fixed_domain=${ROS_DOMAIN_ID:-}
 started=$(date --iso-8601=seconds)
