@@ -208,6 +208,9 @@ def main(argv=None):
     except InvalidParameter as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
+    except RuntimeError as error:  # the model could not be integrated (run_analysis.simulate)
+        print(f'{PROG}: error: {args.bag}: {error}', file=sys.stderr)
+        return 1
     if args.json:
         document = analysis.as_dict()
         document['written_params'] = args.write_params

@@ -150,7 +150,7 @@ def analyse_bags(cases, bags):
         try:
             analysis = analyse_bag(str(bags / name), params_file=case)
             written += write_outputs(str(bags / f'{name}-figures'), analysis)
-        except InvalidParameter as error:
+        except (InvalidParameter, RuntimeError) as error:
             print(f'analyze_bag {bags / name}: error: {error}', flush=True)
             failures += 1
             continue
