@@ -197,7 +197,7 @@ run_one() {
     (( leftover == 0 )) || note+=" (killed $leftover leftover processes: leftover.txt)"
     printf '%-10s %3d/%-3d %-4s exit=%-3d %9ss  domain=%s%s\n' \
         "$set" "$index" "$count" "$status" "$rc" "$wall" "$domain" "$note"
-    printf '%s\t%d\t%s\t%d\t%s\t%d\t%d\t%s\n' \
+    printf '%s\t%d\t%s\t%d\t%s\t%s\t%d\t%s\n' \
         "$set" "$index" "$status" "$rc" "$wall" "$domain" "$leftover" "$dir" >>"$runs_tsv"
     [[ $status == pass ]] || report_failure "$dir"
 }
