@@ -52,15 +52,8 @@ def _launch_arguments(path):
 def test_sim_launch_file_starts_installed_executables_with_installed_config():
     # `launch` cannot be installed here: check what it would resolve instead.
     path = pathlib.Path(get_package_share_directory('musculo_ros')) / 'launch' / 'sim.launch.py'
-    compile(path.read_text(), str(path), 'exec')
-    nodes = _launch_nodes(path)
-    assert sorted(n['executable'].value for n in nodes) == \
-        ['commander', 'recorder', 'sim_rig', 'stability_monitor']
-    for node in nodes:
-        assert node['package'].value == 'musculo_ros'
-        executable(node['executable'].value)
-    assert _launch_arguments(path) == {'params_file', 'theta_d', 'use_sim_time', 'record', 'bag'}
-    _check_recorder(nodes)
+    _check_launch_file(path, ['commander', 'recorder', 'sim_rig', 'stability_monitor'],
+                       {'params_file', 'theta_d', 'use_sim_time', 'record', 'bag'})
     # The default parameter file: evaluate the expression the launch file gives
     # for it (with the real ament index) and check the path it resolves to.
     default = _default_of(path, 'params_file')
@@ -70,6 +63,18 @@ def test_sim_launch_file_starts_installed_executables_with_installed_config():
     assert resolved == (pathlib.Path(get_package_share_directory('musculo_ros')) / 'config'
                         / 'paper_rig_stable.yaml')
     assert resolved.is_file()
+
+
+def _check_launch_file(path, executables, arguments):
+    """Check that ``path`` compiles, starts ``executables`` of ours, and declares ``arguments``."""
+    compile(path.read_text(), str(path), 'exec')
+    nodes = _launch_nodes(path)
+    assert sorted(n['executable'].value for n in nodes) == executables
+    for node in nodes:
+        assert node['package'].value == 'musculo_ros'
+        executable(node['executable'].value)
+    assert _launch_arguments(path) == arguments
+    _check_recorder(nodes)
 
 
 def _check_recorder(nodes):
@@ -110,16 +115,8 @@ def _evaluate_default(path, argument):
 def test_rig_launch_file_starts_the_hardware_path():
     share = pathlib.Path(get_package_share_directory('musculo_ros'))
     path = share / 'launch' / 'rig.launch.py'
-    compile(path.read_text(), str(path), 'exec')
-    nodes = _launch_nodes(path)
-    assert sorted(n['executable'].value for n in nodes) == \
-        ['commander', 'encoder_driver', 'recorder', 'stability_monitor']
-    for node in nodes:
-        assert node['package'].value == 'musculo_ros'
-        executable(node['executable'].value)
-    assert _launch_arguments(path) == {'params_file', 'encoder_params', 'theta_d', 'dbc_file',
-                                       'record', 'bag'}
-    _check_recorder(nodes)
+    _check_launch_file(path, ['commander', 'encoder_driver', 'recorder', 'stability_monitor'],
+                       {'params_file', 'encoder_params', 'theta_d', 'dbc_file', 'record', 'bag'})
     assert _evaluate_default(path, 'dbc_file') == share / 'config' / 'joint_encoder.dbc'
     assert _evaluate_default(path, 'params_file') == share / 'config' / 'paper_rig_stable.yaml'
     assert _evaluate_default(path, 'encoder_params') == share / 'config' / 'encoder_cia406.yaml'

@@ -148,11 +148,16 @@ def potential_figure(path, geometry, tensions, theta_d, theta_min, theta_max, eq
         axes.set_xlabel(r'joint angle $\theta$ [rad]')
         axes.set_ylabel(r'potential $P(\theta)$ [mJ]')
         _degrees_axis(axes, 'x')
-        if title:
-            axes.set_title(title)
-        figure.legend(handles=handles, loc='outside lower center', ncols=2,
-                      handlelength=1.5, columnspacing=0.8)
-        return _save(figure, path)
+        return _finish(figure, axes, handles, title, path)
+
+
+def _finish(figure, axes, handles, title, path):
+    """Title, a legend of ``handles`` below the axes, and the PNG at ``path``."""
+    if title:
+        axes.set_title(title)
+    figure.legend(handles=handles, loc='outside lower center', ncols=2, handlelength=1.5,
+                  columnspacing=0.8)
+    return _save(figure, path)
 
 
 def _mark_equilibria(axes, geometry, theta_d, tensions, equilibria, low, high):
@@ -218,11 +223,7 @@ def motion_figure(path, t, theta, theta_d, theta_min, theta_max, model_t=None,
         axes.set_xlabel(r'time $t$ [s]')
         axes.set_ylabel(r'joint angle $\theta$ [rad]')
         _degrees_axis(axes, 'y')
-        if title:
-            axes.set_title(title)
-        figure.legend(handles=handles, loc='outside lower center', ncols=2,
-                      handlelength=1.5, columnspacing=0.8)
-        return _save(figure, path)
+        return _finish(figure, axes, handles, title, path)
 
 
 def _curve(name, t, theta):
@@ -271,11 +272,7 @@ def rig_figure(path, geometry, theta_d, theta0, title=None, link_length=None):
         axes.margins(0.08)
         axes.set_xlabel(r'$x$ [mm]')
         axes.set_ylabel(r'$y$ [mm]')
-        if title:
-            axes.set_title(title)
-        figure.legend(handles=handles, loc='outside lower center', ncols=2,
-                      handlelength=1.5, columnspacing=0.8)
-        return _save(figure, path)
+        return _finish(figure, axes, handles, title, path)
 
 
 def _mm(points):
