@@ -37,7 +37,7 @@ from musculo_ros.core.dynamics import acceleration, PenalisedRig
 from musculo_ros.core.stability import analyse
 import numba
 import numpy as np
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 from scipy.integrate import solve_ivp
 
 T_END = 10.0
@@ -69,6 +69,7 @@ def main(argv=None):
                         help='trajectories of the grid timed with scipy and checked')
     parser.add_argument('--results', default=DEFAULT_PATH)
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     config, analysis = _case()
     tensions = np.array(analysis.tensions)
     dynamics = config.dynamics

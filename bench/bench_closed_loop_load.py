@@ -51,7 +51,7 @@ from musculo_ros.core.config import SIM_RIG_PARAMETERS
 from musculo_ros.tools.closed_loop import (Interrupted, new_session, NodeProcess, Observer,
                                            ros_arguments)
 import rclpy
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 
 # label: (what it is, real-time factor, rate Hz, clock_rate Hz or None for the default)
 CONFIGURATIONS = {
@@ -272,6 +272,7 @@ def main(argv=None):
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
     params_file = os.path.join(get_package_share_directory('musculo_ros'), 'config',

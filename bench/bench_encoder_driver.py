@@ -83,7 +83,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 from sensor_msgs.msg import JointState
 
 NODE_ID = 1
@@ -722,6 +722,7 @@ def main(argv=None):
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
     chance = random.SystemRandom()

@@ -23,7 +23,7 @@ from musculo_ros.core.model import internal_force, stiffness
 from musculo_ros.core.stability import analyse
 from musculo_ros.tools.closed_loop import executable_path
 import numpy as np
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 
 REPEATS = 5  # best of, for every figure but analyse()
 ANALYSE_REPEATS = 20
@@ -50,6 +50,7 @@ def main(argv=None):
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     section = {'machine': machine_info(), 'date': utc_now(),
                'load_average_at_start': load_average(),
                'settings': {'repeats': REPEATS, 'analyse_repeats': ANALYSE_REPEATS,

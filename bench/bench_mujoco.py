@@ -51,7 +51,7 @@ from musculo_ros.core import mujoco_rig
 from musculo_ros.core.batch import integrate_many
 from musculo_ros.core.dynamics import acceleration, PenalisedRig
 import numpy as np
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 from scipy.integrate import solve_ivp
 
 GRID = 200
@@ -258,6 +258,7 @@ def main(argv=None):
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     config, analysis = _case()
     tensions = np.array(analysis.tensions)
     dynamics = config.dynamics

@@ -36,7 +36,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from results import DEFAULT_PATH, write_section
+from results import check_source_tree, DEFAULT_PATH, write_section
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -390,6 +390,7 @@ def main(argv=None):
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
+    check_source_tree(args.results)
     section = {'machine': machine_info(), 'date': utc_now(),
                'load_average_at_start': load_average(),
                'settings': {'duration_s': args.duration, 'rate_hz': args.rate,

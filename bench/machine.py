@@ -7,13 +7,20 @@ import platform
 import subprocess
 
 # Distributions whose versions go with the figures: (key, names to try in order).
-# rclpy comes as the PyPI wheel ros-jazzy-rclpy, whose version is the wheel's;
-# the rclpy metadata it installs carries the version of rclpy itself.
+# rclpy comes as the PyPI wheel ros-jazzy-rclpy, pinned in requirements.txt, whose
+# version is the wheel's (rclpy_wheel, the one the tables print); the rclpy
+# metadata inside it carries the version rclpy's own package.xml gives (rclpy).
 _VERSIONS = (('rclpy', ('rclpy', 'ros-rclpy', 'ros-jazzy-rclpy')),
              ('rclpy_wheel', ('ros-jazzy-rclpy',)),
              ('numpy', ('numpy',)),
              ('scipy', ('scipy',)))
 _REPOSITORY = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+# The results file is written by the benchmarks themselves: a change to it is no
+# change of the source the figures come from.
+_NOT_SOURCE = ':(exclude)bench/results.json'
+# Set to 1 to write bench/results.json from a tree with uncommitted changes anyway;
+# the figures then say so (machine.uncommitted_changes) on docs/performance.md.
+ALLOW_UNCOMMITTED = 'MUSCULO_ROS_BENCH_ALLOW_UNCOMMITTED'
 
 
 def cpu_model():
@@ -75,11 +82,38 @@ def machine_info():
     for key, names in _VERSIONS:
         info[key] = _version(names)
     info['rmw'] = _rmw()
-    commit = _git('rev-parse', 'HEAD')
-    status = _git('status', '--porcelain', '--untracked-files=no')
-    info['commit'] = commit
-    info['uncommitted_changes'] = None if status is None else bool(status)
+    info['commit'] = _git('rev-parse', 'HEAD')
+    info['uncommitted_changes'] = uncommitted_changes()
+    info['uncommitted_changes_allowed'] = os.environ.get(ALLOW_UNCOMMITTED) == '1'
     return info
+
+
+def uncommitted_changes():
+    """
+    Return the tracked files that differ from the commit (a list), or None without git.
+
+    ``bench/results.json`` does not count: the benchmarks write it one
+    after another, and the second must not take the first's figures for
+    a change of the source.
+    """
+    changed = _git('diff', '--name-only', 'HEAD', '--', '.', _NOT_SOURCE)
+    return None if changed is None else changed.split()
+
+
+def refuse_uncommitted_tree(what='bench/results.json'):
+    """
+    Exit with status 2 and one line if the source tree has uncommitted changes.
+
+    Figures must name the commit they were measured on; with
+    ``MUSCULO_ROS_BENCH_ALLOW_UNCOMMITTED=1`` they are written anyway and
+    marked as coming from a tree with uncommitted changes.
+    """
+    changed = uncommitted_changes()
+    if changed and os.environ.get(ALLOW_UNCOMMITTED) != '1':
+        shown = ', '.join(changed[:5]) + (', ...' if len(changed) > 5 else '')
+        raise SystemExit(f'bench: error: the tree has uncommitted changes ({shown}): commit '
+                         f'them before writing {what}, or set {ALLOW_UNCOMMITTED}=1 to write '
+                         'figures marked as coming from uncommitted changes')
 
 
 def utc_now():

@@ -1,5 +1,5 @@
 """
-Print the README's speed tables, in Markdown, from the benchmarks' results file.
+Print the speed tables, in Markdown, from the benchmarks' results file.
 
     python bench/readme_tables.py [bench/results.json]
 
@@ -17,6 +17,7 @@ import argparse
 import math
 import sys
 
+from machine import ALLOW_UNCOMMITTED
 from results import DEFAULT_PATH, read_results
 
 # Settings below which a run is only a check, not a figure for the README.
@@ -47,21 +48,44 @@ def spread_ms(figures, scale=1e-3, key='us'):
 
 
 def machine_line(section):
-    """Return the machine and date of a section, in words."""
+    """
+    Return the machine, software, date and source tree of a section, in words.
+
+    The machine is the CPU model and ``nproc`` (the cores the benchmark
+    could run on); rclpy is named by the pinned wheel ``ros-jazzy-rclpy``
+    that requirements.txt installs (with the version of the rclpy inside
+    it), and the source by its commit, with a warning when the tree had
+    uncommitted changes.
+    """
     info = section['machine']
     software = [f'Python {info["python"]}']
-    if info.get('rclpy'):
-        rmw = f' ({info["rmw"]})' if info.get('rmw') else ''
-        software.append(f'rclpy {info["rclpy"]}{rmw}')
+    rmw = info.get('rmw')
+    if info.get('rclpy_wheel'):
+        inside = [f'rclpy {info["rclpy"]} inside'] if info.get('rclpy') else []
+        details = ', '.join(inside + ([rmw] if rmw else []))
+        software.append(f'rclpy from the pinned wheel ros-jazzy-rclpy {info["rclpy_wheel"]}'
+                        + (f' ({details})' if details else ''))
+    elif info.get('rclpy'):
+        software.append(f'rclpy {info["rclpy"]}' + (f' ({rmw})' if rmw else ''))
     software += [f'{name} {info[name]}' for name in ('numpy', 'scipy') if info.get(name)]
     date = section['date'].replace('T', ' ').replace('+00:00', ' UTC')
+    return (f'{info["cpu_model"]}, {info["nproc"]} cores (nproc), {", ".join(software)}; '
+            f'measured {date}, {source_line(info)}')
+
+
+def source_line(info):
+    """Return the commit the figures come from, and say so when the tree had changes."""
     commit = info.get('commit')
-    source = ''
-    if commit:
-        changes = ' with uncommitted changes' if info.get('uncommitted_changes') else ''
-        source = f', commit {commit[:7]}{changes}'
-    return (f'{info["cpu_model"]}, nproc {info["nproc"]}, {", ".join(software)}; '
-            f'measured {date}{source}')
+    if not commit:
+        return 'commit unknown (no git)'
+    changed = info.get('uncommitted_changes')
+    if not changed:
+        return f'commit {commit[:7]}'
+    files = f': {", ".join(changed)}' if isinstance(changed, list) else ''
+    allowed = (f', written with {ALLOW_UNCOMMITTED}=1' if info.get('uncommitted_changes_allowed')
+               else '')
+    return (f'commit {commit[:7]} **with uncommitted changes** (tracked files differed from '
+            f'it{files}{allowed}; the figures belong to no commit)')
 
 
 def warn(name, section):
@@ -389,24 +413,36 @@ TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
           ('batch', batch_table), ('mujoco', mujoco_table))
 
 
+def tables(results, warnings=True):
+    """
+    Return ``{section name: Markdown block}`` of every section found in ``results``.
+
+    A missing section is left out, with a note on stderr when ``warnings``,
+    as are the warnings of :func:`warn`.
+    """
+    blocks = {}
+    for name, table in TABLES:
+        if name not in results:
+            if warnings:
+                print(f'readme_tables: no section {name!r}', file=sys.stderr)
+            continue
+        if warnings:
+            warn(name, results[name])
+        blocks[name] = '\n'.join(table(results[name]))
+    return blocks
+
+
 def main(argv=None):
     """Print the tables of every section found; return the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('results', nargs='?', default=DEFAULT_PATH,
                         help='results file (default bench/results.json)')
     args = parser.parse_args(argv)
-    results = read_results(args.results)
-    blocks = []
-    for name, table in TABLES:
-        if name not in results:
-            print(f'readme_tables: no section {name!r} in {args.results}', file=sys.stderr)
-            continue
-        warn(name, results[name])
-        blocks.append('\n'.join(table(results[name])))
+    blocks = tables(read_results(args.results))
     if not blocks:
         return 1
     print('## Speed\n')
-    print('\n\n'.join(blocks))
+    print('\n\n'.join(blocks.values()))
     return 0
 
 

@@ -16,6 +16,8 @@ import math
 import os
 import tempfile
 
+from machine import refuse_uncommitted_tree
+
 DEFAULT_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results.json')
 
 
@@ -41,6 +43,18 @@ def read_results(path=DEFAULT_PATH):
         return {}
 
 
+def check_source_tree(path=DEFAULT_PATH):
+    """
+    Refuse (exit status 2, one line) to write the committed results file from a changed tree.
+
+    Called by every benchmark before it measures, so that a refusal costs no
+    run; :func:`write_section` asks again before it writes. Another
+    ``path`` (a check run into a scratch file) is never refused.
+    """
+    if os.path.abspath(path) == DEFAULT_PATH:
+        refuse_uncommitted_tree('bench/results.json')
+
+
 def write_section(name, section, path=DEFAULT_PATH):
     """
     Replace section ``name`` of the results file with ``section``; keep the others.
@@ -48,6 +62,7 @@ def write_section(name, section, path=DEFAULT_PATH):
     The file is written to a temporary file beside it and renamed over it,
     so that a reader never sees half of it.
     """
+    check_source_tree(path)
     results = read_results(path)
     results[name] = plain(section)
     directory = os.path.dirname(os.path.abspath(path))

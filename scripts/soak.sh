@@ -38,7 +38,10 @@
 # every *.log for a failed run; a summary table at the end. A run that leaves
 # processes behind says so, and lists them in its leftover.txt. Files in SOAK_DIR:
 # runs.tsv (one line per run) and summary.json (per set: passed, total,
-# wall_min, wall_median, wall_max; plus "machine").
+# wall_min, wall_median, wall_max, left_processes; plus "machine": nproc,
+# cpu_model, python, date, and the source: commit, uncommitted_changes).
+# `python scripts/gen_docs.py --soak SOAK_DIR/summary.json` copies it to
+# docs/soak/summary.json and renders docs/dependability.md from it.
 #
 # Exit status: 0 if every run passed, 1 if any failed, 2 for bad settings,
 # 130/143 if interrupted (the summary of the runs so far is still written).
@@ -228,6 +231,8 @@ run_set tests+hog "$test_runs" "$test_timeout" 1 "${test_cmd[@]}"
 
 # --- summary ---------------------------------------------------------------
 
+SOAK_COMMIT=$(git rev-parse HEAD 2>/dev/null) \
+SOAK_CHANGES=$(git status --porcelain --untracked-files=no 2>/dev/null | wc -l) \
 SOAK_NPROC=$(nproc) SOAK_STARTED=$started python3 - "$runs_tsv" "$soak_dir/summary.json" <<'EOF'
 import csv
 import json
@@ -249,6 +254,7 @@ for name in ('demo', 'demo+hog', 'tests', 'tests+hog'):
         'wall_min': round(min(walls), 3) if walls else None,
         'wall_median': round(statistics.median(walls), 3) if walls else None,
         'wall_max': round(max(walls), 3) if walls else None,
+        'left_processes': sum(1 for r in runs if r['set'] == name and r['leftover'] != '0'),
     }
 
 cpu_model = 'unknown'
@@ -262,6 +268,8 @@ summary['machine'] = {
     'cpu_model': cpu_model,
     'python': platform.python_version(),
     'date': os.environ['SOAK_STARTED'],
+    'commit': os.environ['SOAK_COMMIT'] or None,
+    'uncommitted_changes': int(os.environ['SOAK_CHANGES']) > 0,
 }
 with open(summary_json, 'w') as f:
     json.dump(summary, f, indent=2)
