@@ -5,7 +5,8 @@ from ament_pep257.main import main as pep257_main
 from conftest import REPO
 import pytest
 
-CHECKED = [str(REPO / name) for name in ('musculo_ros', 'test', 'launch', 'bench', 'setup.py')
+CHECKED = [str(REPO / name)
+           for name in ('musculo_ros', 'test', 'launch', 'bench', 'scripts', 'setup.py')
            if (REPO / name).exists()]
 
 

@@ -1,0 +1,161 @@
+"""The generated pages of docs/: up to date with their sources, and made from them."""
+
+import copy
+import importlib.util
+import json
+
+from conftest import REPO
+import pytest
+
+_SPEC = importlib.util.spec_from_file_location('gen_docs', REPO / 'scripts' / 'gen_docs.py')
+gen_docs = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(gen_docs)  # also puts bench/ on sys.path
+import machine  # noqa: E402, I100 - bench/machine.py, on the path gen_docs set
+import readme_tables  # noqa: E402
+import results  # noqa: E402
+
+
+@pytest.mark.parametrize('path', sorted(gen_docs.PAGES))
+def test_the_committed_page_is_what_the_generator_writes(path):
+    committed = (REPO / path).read_text()
+    assert committed == gen_docs.PAGES[path](), (
+        f'{path} is out of date: run `python scripts/gen_docs.py` and commit it')
+
+
+def test_the_parameters_page_lists_every_parameter_with_its_default_and_unit():
+    page = gen_docs.parameters_page()
+    rows = {}  # a name may be in several nodes' tables (joint_name, diagnostic_rate)
+    for line in page.splitlines():
+        if line.startswith('| `'):
+            rows.setdefault(line.split('|')[1].strip(' `'), []).append(line)
+    specs = (gen_docs.config.ALL_PARAMETERS + gen_docs.config.RECORDER_PARAMETERS
+             + gen_docs.config.ENCODER_DRIVER_PARAMETERS)
+    for spec in specs:
+        unit = f'| {spec.unit} |' if spec.unit != '-' else '|  |'
+        default = f'| {gen_docs._value(spec.default)} |'
+        assert any(unit in row and default in row for row in rows.get(spec.name, ())), spec.name
+
+
+def test_the_parameters_page_marks_the_commanders_run_time_parameters():
+    page = gen_docs.parameters_page()
+    commander = page.split('## `commander`')[1].split('## ')[0]
+    live = {line.split('|')[1].strip(' `') for line in commander.splitlines()
+            if line.startswith('| `') and line.split('|')[6].strip() == 'yes'}
+    assert live == {'publish_rate', 'ramp_time'}  # of its own; theta_d etc. are the rig's
+    rig = page.split('## The rig')[1].split('## ')[0]
+    assert '| `theta_d` |' in rig and '| yes |' in rig.split('| `theta_d` |')[1].splitlines()[0]
+
+
+def test_the_latency_prose_gives_the_figures_of_the_results_file():
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    page = gen_docs.performance_page()
+    run = figures['sim_rig']['runs']['100']['latency']['publish_to_callback']
+    expected = (f'after {readme_tables.number(run["p50_ms"])} ms (p50; p99 '
+                f'{readme_tables.number(run["p99_ms"])} ms')
+    assert expected in page
+
+
+def test_a_changed_result_changes_the_performance_page(tmp_path):
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    changed = copy.deepcopy(figures)
+    changed['sim_rig']['runs']['100']['latency']['publish_to_callback']['p50_ms'] = 123.4
+    path = tmp_path / 'results.json'
+    path.write_text(json.dumps(changed))
+    page = gen_docs.performance_page(path)
+    assert page != (REPO / 'docs' / 'performance.md').read_text()
+    assert 'after 123 ms (p50;' in page
+
+
+def test_every_table_names_the_cpu_the_cores_the_date_and_the_commit():
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    for name, section in figures.items():
+        line = readme_tables.machine_line(section)
+        info = section['machine']
+        assert info['cpu_model'] in line and f'{info["nproc"]} cores' in line, name
+        assert section['date'][:10] in line and info['commit'][:7] in line, name
+
+
+def test_the_tables_name_the_pinned_wheel_and_say_when_the_tree_had_changes():
+    section = {'date': '2026-01-01T00:00:00+00:00', 'machine': {
+        'nproc': 2, 'cpu_model': 'Some CPU', 'python': '3.11.7', 'rclpy': '7.1.5',
+        'rclpy_wheel': '7.1.6', 'rmw': 'rmw_fastrtps_cpp', 'commit': 'a' * 40,
+        'uncommitted_changes': ['bench/machine.py'], 'uncommitted_changes_allowed': True}}
+    line = readme_tables.machine_line(section)
+    assert 'pinned wheel ros-jazzy-rclpy 7.1.6' in line
+    assert '**with uncommitted changes**' in line and 'bench/machine.py' in line
+    assert machine.ALLOW_UNCOMMITTED in line
+    section['machine']['uncommitted_changes'] = []
+    assert 'uncommitted' not in readme_tables.machine_line(section)
+
+
+def test_the_benchmarks_refuse_to_write_the_results_file_from_a_changed_tree(
+        monkeypatch, tmp_path):
+    monkeypatch.delenv(machine.ALLOW_UNCOMMITTED, raising=False)
+    monkeypatch.setattr(machine, 'uncommitted_changes', lambda: ['musculo_ros/core/model.py'])
+    with pytest.raises(SystemExit) as refused:
+        results.check_source_tree(results.DEFAULT_PATH)
+    assert 'uncommitted changes (musculo_ros/core/model.py)' in str(refused.value)
+    assert machine.ALLOW_UNCOMMITTED in str(refused.value)
+    # The committed file stands in for bench/results.json: nothing is written to it.
+    committed = tmp_path / 'results.json'
+    monkeypatch.setattr(results, 'DEFAULT_PATH', str(committed))
+    with pytest.raises(SystemExit):
+        results.write_section('model', {'figure_ms': 1.0}, str(committed))
+    assert not committed.exists()
+
+
+def test_the_override_lets_a_changed_tree_write_and_a_scratch_file_is_never_refused(
+        monkeypatch, tmp_path):
+    monkeypatch.setattr(machine, 'uncommitted_changes', lambda: ['musculo_ros/core/model.py'])
+    monkeypatch.delenv(machine.ALLOW_UNCOMMITTED, raising=False)
+    scratch = tmp_path / 'results.json'
+    results.write_section('model', {'figure_ms': 1.0}, str(scratch))
+    assert json.loads(scratch.read_text()) == {'model': {'figure_ms': 1.0}}
+    monkeypatch.setenv(machine.ALLOW_UNCOMMITTED, '1')
+    results.check_source_tree(results.DEFAULT_PATH)  # no SystemExit
+
+
+def test_the_results_file_itself_is_no_uncommitted_change():
+    assert 'bench/results.json' in machine._NOT_SOURCE
+    changed = machine.uncommitted_changes()
+    assert changed is None or 'bench/results.json' not in changed
+
+
+def test_the_dependability_page_renders_the_soak_it_is_given(tmp_path):
+    summary = json.loads(gen_docs.SOAK_SUMMARY.read_text())
+    summary.pop('note', None)
+    summary['demo'] = {'passed': 17, 'total': 20, 'wall_min': 40.0, 'wall_median': 45.5,
+                       'wall_max': 61.25, 'left_processes': 1}
+    summary['machine'].update(cpu_model='Intel Xeon', commit='b' * 40, uncommitted_changes=True)
+    path = tmp_path / 'summary.json'
+    path.write_text(json.dumps(summary))
+    page = gen_docs.dependability_page(path)
+    assert '| `make demo` | 17 of 20 | 40.0 / 45.5 / 61.2 s | 1 |' in page
+    assert 'Intel Xeon' in page and 'commit bbbbbbb **with uncommitted changes**' in page
+    assert page != (REPO / 'docs' / 'dependability.md').read_text()
+
+
+def test_the_soak_option_refuses_a_file_that_is_no_summary(tmp_path, capsys):
+    path = tmp_path / 'summary.json'
+    path.write_text('{"demo": {}}')
+    assert gen_docs.main(['--soak', str(path)]) == 2
+    assert '--soak' in capsys.readouterr().err
+    assert gen_docs.SOAK_SUMMARY.read_text() != path.read_text()
+
+
+def test_the_readme_stays_a_short_guide_and_its_links_into_docs_exist():
+    readme = (REPO / 'README.md').read_text()
+    assert len(readme.splitlines()) <= 450
+    for page in ('docs/parameters.md', 'docs/performance.md', 'docs/dependability.md',
+                 'docs/theory.md', 'docs/hardware.md', 'CHANGELOG.md'):
+        assert f']({page})' in readme, page
+        assert (REPO / page).is_file(), page
+
+
+def test_every_image_the_docs_show_exists():
+    for page in [REPO / 'README.md', REPO / 'CHANGELOG.md', *sorted((REPO / 'docs').glob('*.md'))]:
+        text = page.read_text()
+        for part in text.split('](')[1:]:
+            target = part.split(')')[0]
+            if target.endswith('.png'):
+                assert (page.parent / target).is_file(), f'{page.name}: {target}'
