@@ -12,7 +12,7 @@ SOURCES := $(shell find musculo_ros config launch resource -type f -not -name '*
 # Run inside the install tree, as `source install/setup.bash` does for a ROS user.
 IN_INSTALL := source $(BIN)/activate && source install/setup.bash &&
 
-.PHONY: venv build test demo report bench soak clean
+.PHONY: venv build test demo report bench docs soak clean
 
 venv: $(STAMP)
 
@@ -39,8 +39,10 @@ demo: build
 report: build
 	$(IN_INSTALL) for case in config/paper_*.yaml; do install/musculo_ros/lib/musculo_ros/stability_report --params-file $$case; echo; done
 
-# Each benchmark updates its own section of bench/results.json (machine, date, figures);
-# bench/readme_tables.py prints the README's speed tables from that file.
+# Each benchmark updates its own section of bench/results.json (machine, commit, date,
+# figures), and refuses to from a tree with uncommitted changes unless
+# MUSCULO_ROS_BENCH_ALLOW_UNCOMMITTED=1; bench/readme_tables.py prints the speed tables
+# from that file, and scripts/gen_docs.py writes them into docs/performance.md.
 bench: build
 	$(IN_INSTALL) python bench/bench_model.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_sim_rig.py
@@ -49,6 +51,11 @@ bench: build
 	$(IN_INSTALL) python bench/bench_batch.py
 	$(IN_INSTALL) python bench/bench_mujoco.py
 	$(IN_INSTALL) python bench/readme_tables.py
+	$(IN_INSTALL) python scripts/gen_docs.py
+
+# The generated pages of docs/ (parameters, performance, dependability); no ROS needed.
+docs: venv
+	$(BIN)/python scripts/gen_docs.py
 
 # Not part of `make test`: the demo and the DDS tests many times, alone and beside
 # a CPU hog, into log/soak-<date>/ (settings: see the header of scripts/soak.sh).

@@ -15,9 +15,9 @@ _VERSIONS = (('rclpy', ('rclpy', 'ros-rclpy', 'ros-jazzy-rclpy')),
              ('numpy', ('numpy',)),
              ('scipy', ('scipy',)))
 _REPOSITORY = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-# The results file is written by the benchmarks themselves: a change to it is no
-# change of the source the figures come from.
-_NOT_SOURCE = ':(exclude)bench/results.json'
+# The results file and the page made from it are written by `make bench` itself: a
+# change to them is no change of the source the figures come from.
+_NOT_SOURCE = (':(exclude)bench/results.json', ':(exclude)docs/performance.md')
 # Set to 1 to write bench/results.json from a tree with uncommitted changes anyway;
 # the figures then say so (machine.uncommitted_changes) on docs/performance.md.
 ALLOW_UNCOMMITTED = 'MUSCULO_ROS_BENCH_ALLOW_UNCOMMITTED'
@@ -92,11 +92,12 @@ def uncommitted_changes():
     """
     Return the tracked files that differ from the commit (a list), or None without git.
 
-    ``bench/results.json`` does not count: the benchmarks write it one
-    after another, and the second must not take the first's figures for
-    a change of the source.
+    ``bench/results.json`` and ``docs/performance.md`` do not count: the
+    benchmarks write the first one after another (and ``make bench`` the
+    second), and the next must not take those figures for a change of the
+    source.
     """
-    changed = _git('diff', '--name-only', 'HEAD', '--', '.', _NOT_SOURCE)
+    changed = _git('diff', '--name-only', 'HEAD', '--', '.', *_NOT_SOURCE)
     return None if changed is None else changed.split()
 
 

@@ -40,7 +40,8 @@ from readme_tables import number  # noqa: E402
 SOAK_SUMMARY = REPO / 'docs' / 'soak' / 'summary.json'
 RESULTS = REPO / 'bench' / 'results.json'
 SOAK_SETS = (('demo', '`make demo`'), ('demo+hog', '`make demo` beside a CPU hog'),
-             ('tests', "`make test`'s suite"), ('tests+hog', "`make test`'s suite beside a CPU hog"))
+             ('tests', "`make test`'s suite"),
+             ('tests+hog', "`make test`'s suite beside a CPU hog"))
 REGENERATE = 'python scripts/gen_docs.py'
 
 
@@ -53,11 +54,12 @@ def _banner(sources):
 # --- docs/parameters.md ----------------------------------------------------
 
 def _node_constant(module, name):
-    """Return the literal ``name = (...)`` of ``musculo_ros/nodes/<module>.py``, without importing it."""
+    """Return the literal ``name = ...`` of ``musculo_ros/nodes/<module>.py``, not importing it."""
     tree = ast.parse((REPO / 'musculo_ros' / 'nodes' / f'{module}.py').read_text())
     for statement in tree.body:
         if isinstance(statement, ast.Assign) and any(
-                isinstance(target, ast.Name) and target.id == name for target in statement.targets):
+                isinstance(target, ast.Name) and target.id == name
+                for target in statement.targets):
             return ast.literal_eval(statement.value)
     raise LookupError(f'{module}.py has no {name}')
 
@@ -107,19 +109,19 @@ def parameters_page():
     sections = [
         ('The rig: `commander`, `sim_rig`, `stability_monitor`',
          'Every one of these three nodes declares all of them, so that one parameter file '
-         'serves all; with no file they are the experiment\'s stable arrangement '
+         "serves all; with no file they are the experiment's stable arrangement "
          '(`config/paper_rig_stable.yaml`, and a test keeps the two equal). `analysis.theta0` '
          '0 means just inside the bound of `theta01`.',
          config.RIG_PARAMETERS, commander_live),
-        ('`commander`', 'Besides the rig\'s. A `theta_d` whose tension would be ≤ 0 or above '
+        ('`commander`', "Besides the rig's. A `theta_d` whose tension would be ≤ 0 or above "
          '`control.max_tension`, or outside the joint range, is refused: at start-up with exit '
          'status 2 and one line naming the parameter, at run time by a failed parameter set '
          '(the previous setpoint stays).', config.COMMANDER_PARAMETERS, commander_live),
-        ('`sim_rig`', 'Besides the rig\'s. With `encoder_output: can` it also takes the '
+        ('`sim_rig`', "Besides the rig's. With `encoder_output: can` it also takes the "
          '`can.*` parameters and, of the `encoder.*` ones, ' + ', '.join(
              f'`{name}`' for name in sim_encoder) + ' (see `encoder_driver` below).',
          config.SIM_RIG_PARAMETERS, ()),
-        ('`stability_monitor`', 'Besides the rig\'s.',
+        ('`stability_monitor`', "Besides the rig's.",
          config.MONITOR_PARAMETERS + tuple(joint_name), ()),
         ('`encoder_driver`', 'Its own set (no rig parameters).',
          config.ENCODER_DRIVER_PARAMETERS, encoder_live),
@@ -136,7 +138,7 @@ def parameters_page():
              '- A bad value, a missing or malformed `--params-file`, or a name that no node of '
              'the package declares ends a node at start-up with exit status 2 and one line '
              'naming the parameter (`commander: error: thetad: unknown parameter: no '
-             'musculo_ros node has it (did you mean theta_d?)`). The names of the package\'s '
+             "musculo_ros node has it (did you mean theta_d?)`). The names of the package's "
              'other nodes are fine, so one file serves all.',
              '- A double must be written with a decimal point (ROS 2 does not take `1` for a '
              'double parameter).', '']
@@ -163,7 +165,7 @@ def _sim_rig_prose(section):
         f'a core at rest, {default["moving"]["cpu_sim_rig_percent_of_core"]:.0f} % while '
         f'moving** at the default `wake_rate` of {default_wake:g} Hz '
         f'({default["samples_per_wake_up"]} samples a wake-up, stamps on the '
-        f'{1e3 / rate:g} ms grid). rclpy\'s cost is per wake-up, not per message: at '
+        f"{1e3 / rate:g} ms grid). rclpy's cost is per wake-up, not per message: at "
         f'`wake_rate` {single["wake_rate_hz"]:g} (one sample a wake-up) the same node takes '
         f'{single["steady"]["cpu_sim_rig_percent_of_core"]:.0f} %, almost all of it the '
         'executor; the integrator (DOP853 written out on plain floats, '
@@ -173,7 +175,7 @@ def _sim_rig_prose(section):
         f'{number(latency_single["p50_ms"])} ms (p99 {number(latency_single["p99_ms"])} ms) at '
         f'`wake_rate` {single["wake_rate_hz"]:g}; anyone closing a feedback loop on '
         f'`/joint_states` sets `wake_rate:={single["wake_rate_hz"]:g}`. No numba in the node: '
-        'a JIT would add seconds to every node\'s start on a loaded machine, and the node '
+        "a JIT would add seconds to every node's start on a loaded machine, and the node "
         'needs nothing faster. `/clock` goes out at most once a wake-up, whatever '
         '`clock_rate` above that.\n\n'
         'A joint state "reflects" a setpoint when its effort equals the new tensions\' torque '
@@ -187,7 +189,7 @@ def _load_prose(section):
         return ''
     demo = runs[0]
     return (
-        f'The demo\'s configuration (first row) takes '
+        f"The demo's configuration (first row) takes "
         f'{demo["cpu_percent_of_core"]["nodes_total"]:.0f} % of one core for the three nodes '
         f'and {demo["percent_of_machine"]["total_with_observer"]:.0f} % of the machine with '
         'the observer, which leaves room for a CPU hog beside it (see '
@@ -203,15 +205,17 @@ def _encoder_prose(section):
     frame_cost = path['bus_recv_queued_frame_us'] + path['decode_unwrap_velocity_us']
     state_cost = path['joint_state_build_us'] + path['publish_one_reader_us']
     met = 'meets' if latency['p99'] < 1.0 else 'misses'
+    losses = 'None is lost: every frame delivered was decoded' if lost == 0 else \
+        f'{lost} were lost'
     return (
         'The goal of the hardware path was none lost by the driver and a p99 latency under '
-        f'1 ms. {"None is lost: every frame delivered was decoded" if lost == 0 else f"{lost} were lost"}. '
+        f'1 ms. {losses}. '
         f'The p99 of {number(latency["p99"], 2)} ms {met} the goal; what stands between is '
         f'Python: each frame costs about {frame_cost:.0f} µs to receive and decode on the '
         f'reader thread, each joint state about {state_cost:.0f} µs to build and publish (one '
         f'goes out for every {number(section["frames_per_joint_state"], 2)} frames at this rate), '
-        'and the driver, the sender and the bench\'s receiver share the cores, so a frame may '
-        'wait for one. At the 500 frames/s of the rig\'s 2 ms cyclic timer every frame gets '
+        "and the driver, the sender and the bench's receiver share the cores, so a frame may "
+        "wait for one. At the 500 frames/s of the rig's 2 ms cyclic timer every frame gets "
         'its own joint state. A compiled driver (C++ with ros2_canopen) would be the way to '
         'sub-millisecond tails.')
 
@@ -228,7 +232,7 @@ def _batch_prose(section):
         + (f'; {number(section["compiled_first_call_seconds"], 2)} s when the compilation is '
            'counted, in a process that has not compiled it yet' if compiled else '')
         + f'), {number(best_scipy[1]["grid_seconds_scaled"] / seconds)} times a loop over '
-        f'scipy\'s best ({best_scipy[0]}), at equal accuracy; {number(cpu, 2)} CPU s. From '
+        f"scipy's best ({best_scipy[0]}), at equal accuracy; {number(cpu, 2)} CPU s. From "
         f'{config_batch_threshold()} trajectories on, `integrate_many` runs a compiled engine '
         '(numba, `prange` over the trajectories, each with its own DOPRI5 step control); '
         'smaller batches (the tests, `analyze_bag`) use NumPy, and no node imports numba. '
@@ -238,9 +242,9 @@ def _batch_prose(section):
         f'{number(cpu / section["batch_evaluations_total"] * 1e6, 2)} µs of CPU each. What '
         'stands between this and the floor of about a second on two cores is the eight sines '
         'and cosines of each evaluation (two would do, by the angle-addition formulas, but '
-        'then the right-hand side would no longer be the model\'s own `acceleration`) and '
-        'DOPRI5\'s order 5, which at this tolerance takes more steps than DOP853 would. '
-        '(End-state accuracy flatters every method here: the stable case\'s trajectories '
+        "then the right-hand side would no longer be the model's own `acceleration`) and "
+        "DOPRI5's order 5, which at this tolerance takes more steps than DOP853 would. "
+        "(End-state accuracy flatters every method here: the stable case's trajectories "
         'all settle at θ_d, where errors die out.)')
     return text
 
@@ -260,8 +264,6 @@ def config_batch_threshold():
 
 def _mujoco_prose(section):
     integrators = section['mujoco']
-    speedups = section['speedup_against_best_mujoco']
-    cpu_speedups = section.get('speedup_against_best_mujoco_cpu_time', {})
     trajectories = section['settings']['trajectories']
     bullets = []
     rk4 = integrators.get('RK4', {})
@@ -295,7 +297,7 @@ def _mujoco_prose(section):
             'θ_d, which forgets the errors made on the way: implicitfast passes it at a '
             f'{end["step_s"] * 1e3:g} ms step while its states on the way are off by '
             f'{end["checkpoint_error_rad"]:.0e} rad. So the bench also asks for the accuracy '
-            'at the checkpoints, and its sample holds the grid\'s four corners (the fastest '
+            "at the checkpoints, and its sample holds the grid's four corners (the fastest "
             'starts, at the joint limits); a step at which MuJoCo blows up and resets the '
             'state is detected and rejected.'))
     single = section.get('one_trajectory', {})
@@ -304,13 +306,13 @@ def _mujoco_prose(section):
         bullets.append(
             f'**One trajectory: {fastest[0]} is the fastest**, '
             f'{number(fastest[1]["seconds"] * 1e3, 2)} ms for the 10 s of fig:sim1; '
-            '`integrate_many` with N = 1 pays NumPy\'s cost per call on arrays of one: it is '
+            "`integrate_many` with N = 1 pays NumPy's cost per call on arrays of one: it is "
             'meant for batches.')
     return ('`musculo_ros/core/mujoco_rig.py` writes the rig as MJCF: the link a hinge with '
             'joint damping μ, the virtual link a second hinge tied to θ/2 by a joint equality, '
             'the routing points sites, each muscle a spatial tendon through its three sites, '
             'the tensions motors on the tendons, and the joint limits the penalty of eq:peq '
-            'itself (two affine-bias actuators clamped by their force ranges; MuJoCo\'s own '
+            "itself (two affine-bias actuators clamped by their force ranges; MuJoCo's own "
             'limits are another law, a soft constraint with damping). `I` of the paper is the '
             'inertia along the constraint. `test/test_mujoco_rig.py` checks the tendon lengths '
             'and moments against `core/model.py`, the inertia, the limit torque, and an RK4 '
@@ -353,7 +355,7 @@ PERFORMANCE_TITLES = {
     'model': 'The model and the analysis', 'sim_rig': 'sim_rig',
     'closed_loop_load': 'The closed loop: what the nodes cost',
     'encoder_driver': 'The hardware path: encoder_driver',
-    'batch': 'Many trajectories: basin_map\'s engine',
+    'batch': "Many trajectories: basin_map's engine",
     'mujoco': 'Against MuJoCo, and one trajectory against scipy',
 }
 
@@ -383,8 +385,8 @@ def soak_table(summary):
         if not figures or not figures['total']:
             rows.append(f'| {title} | not run | | |')
             continue
-        walls = ' / '.join(f'{figures[name]:.1f}' for name in ('wall_min', 'wall_median',
-                                                                'wall_max'))
+        walls = ' / '.join(f'{figures[name]:.1f}'
+                           for name in ('wall_min', 'wall_median', 'wall_max'))
         left = figures.get('left_processes')
         rows.append(f'| {title} | {figures["passed"]} of {figures["total"]} | {walls} s | '
                     f'{"not recorded" if left is None else left} |')

@@ -3,6 +3,7 @@
 import copy
 import importlib.util
 import json
+import subprocess
 
 from conftest import REPO
 import pytest
@@ -115,10 +116,22 @@ def test_the_override_lets_a_changed_tree_write_and_a_scratch_file_is_never_refu
     results.check_source_tree(results.DEFAULT_PATH)  # no SystemExit
 
 
-def test_the_results_file_itself_is_no_uncommitted_change():
-    assert 'bench/results.json' in machine._NOT_SOURCE
-    changed = machine.uncommitted_changes()
-    assert changed is None or 'bench/results.json' not in changed
+def test_a_changed_source_file_counts_and_the_results_file_and_its_page_do_not(
+        monkeypatch, tmp_path):
+    files = ('bench/results.json', 'docs/performance.md', 'musculo_ros/core/model.py')
+    for name in files:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text('committed\n')
+    git = ['git', '-C', str(tmp_path), '-c', 'user.name=test', '-c', 'user.email=test@test']
+    for command in (['init', '-q'], ['add', '.'], ['commit', '-q', '-m', 'the source']):
+        subprocess.run(git + command, check=True, capture_output=True)
+    monkeypatch.setattr(machine, '_REPOSITORY', str(tmp_path))
+    assert machine.uncommitted_changes() == []
+    for name in files[:2]:
+        (tmp_path / name).write_text('written by make bench\n')
+    assert machine.uncommitted_changes() == []
+    (tmp_path / files[2]).write_text('changed\n')
+    assert machine.uncommitted_changes() == ['musculo_ros/core/model.py']
 
 
 def test_the_dependability_page_renders_the_soak_it_is_given(tmp_path):
