@@ -10,7 +10,8 @@ one table, under a line naming the benchmark, the machine and the date of
 the measurement. A section that is missing is left out with a note on
 stderr, as is a warning for a run shorter than the benchmark's default
 or on a machine where other processes were busy meanwhile. Needs no ROS: it only
-reads the file.
+reads the file. ``scripts/gen_docs.py`` puts the same tables (:func:`tables`) into
+``docs/performance.md``, with the prose around them.
 """
 
 import argparse
@@ -20,7 +21,7 @@ import sys
 from machine import ALLOW_UNCOMMITTED
 from results import DEFAULT_PATH, read_results
 
-# Settings below which a run is only a check, not a figure for the README.
+# Settings below which a run is only a check, not a figure to publish.
 FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0),
              'encoder_driver': ('duration_s', 60.0)}
 # Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
@@ -89,13 +90,13 @@ def source_line(info):
 
 
 def warn(name, section):
-    """Print to stderr why the figures of ``section`` should not go into the README."""
+    """Print to stderr why the figures of ``section`` should not be published."""
     settings = section.get('settings', {})
     if name in FULL_RUNS:
         key, full = FULL_RUNS[name]
         if settings.get(key, full) < full:
             print(f'readme_tables: {name}: a short run ({key} {settings[key]:g}, '
-                  f'default {full:g}): a check, not figures for the README', file=sys.stderr)
+                  f'default {full:g}): a check, not figures to publish', file=sys.stderr)
     others = [value for value in _others(name, section) if value is not None]
     if others and max(others) > BUSY_OTHERS:
         print(f'readme_tables: {name}: other processes used up to {max(others):.0f} % of one '

@@ -8,7 +8,7 @@ and the others kept as they were. Every section holds ``machine`` (see
 measurement started), ``settings`` (what the run was asked to do) and the
 figures, each with its unit at the end of its key (``_ms``, ``_hz``,
 ``_percent_of_core``...). ``bench/readme_tables.py`` turns the file into
-the README's tables.
+the tables of ``docs/performance.md``.
 """
 
 import json

@@ -3,6 +3,7 @@
 import copy
 import importlib.util
 import json
+import re
 import subprocess
 
 from conftest import REPO
@@ -172,3 +173,23 @@ def test_every_image_the_docs_show_exists():
             target = part.split(')')[0]
             if target.endswith('.png'):
                 assert (page.parent / target).is_file(), f'{page.name}: {target}'
+
+
+def _anchor(heading):
+    """Return the anchor GitHub gives a Markdown heading."""
+    return re.sub(r'[^\w\- ]', '', heading.strip().lower()).replace(' ', '-')
+
+
+def test_every_link_between_the_pages_finds_its_page_and_heading():
+    pages = [REPO / 'README.md', REPO / 'CHANGELOG.md', *sorted((REPO / 'docs').glob('*.md'))]
+    anchors = {page.resolve(): {_anchor(line.lstrip('#')) for line in page.read_text().splitlines()
+                                if line.startswith('#')} for page in pages}
+    for page in pages:
+        for target in re.findall(r'\]\(([^)\s]+)\)', page.read_text()):
+            if target.startswith('http') or target.endswith('.png'):
+                continue
+            path, _, anchor = target.partition('#')
+            resolved = (page.parent / path).resolve() if path else page.resolve()
+            assert resolved.exists(), f'{page.name}: {target}'
+            if anchor:
+                assert anchor in anchors.get(resolved, ()), f'{page.name}: {target}'
