@@ -66,7 +66,8 @@ def _node_constant(module, name):
 
 def _value(value):
     if isinstance(value, float):
-        return f'{value:.10g}'
+        text = f'{value:.10g}'  # written as a double must be: with a decimal point
+        return text if any(mark in text for mark in '.en') else f'{text}.0'
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(_value(item) for item in value) + ']'
     if isinstance(value, bool):
@@ -89,8 +90,8 @@ def _allowed(spec):
     return ''
 
 
-def _parameter_table(specs, live=()):
-    rows = ['| name | type | default | unit | allowed | set at run time | description |',
+def _parameter_table(specs, live=(), live_title='set at run time'):
+    rows = [f'| name | type | default | unit | allowed | {live_title} | description |',
             '|---|---|---|---|---|---|---|']
     for spec in specs:
         unit = '' if spec.unit == '-' else spec.unit
@@ -133,8 +134,8 @@ def parameters_page():
              '`musculo_ros/core/config.py` (the nodes turn these specs into '
              '`ParameterDescriptor`s, so `ros2 param describe` shows the same description, '
              'unit and range). SI units throughout (REP 103).', '',
-             '- Only what the last column marks may be set at run time; every other parameter '
-             'is declared read-only, so `ros2 param set` refuses it.',
+             '- Only what the column "set at run time" marks may be set at run time; every other '
+             'parameter is declared read-only, so `ros2 param set` refuses it.',
              '- A bad value, a missing or malformed `--params-file`, or a name that no node of '
              'the package declares ends a node at start-up with exit status 2 and one line '
              'naming the parameter (`commander: error: thetad: unknown parameter: no '
@@ -143,7 +144,9 @@ def parameters_page():
              '- A double must be written with a decimal point (ROS 2 does not take `1` for a '
              'double parameter).', '']
     for title, text, specs, live in sections:
-        lines += [f'## {title}', '', text, '', _parameter_table(specs, live), '']
+        live_title = ('set at run time (on the commander)' if specs is config.RIG_PARAMETERS
+                      else 'set at run time')
+        lines += [f'## {title}', '', text, '', _parameter_table(specs, live, live_title), '']
     return '\n'.join(lines)
 
 
