@@ -3,9 +3,9 @@
 import math
 
 from conftest import PAPER_CASES
-from musculo_ros.core.config import (config_from_file, config_from_parameters,
-                                     default_parameters, load_parameter_file, MAX_BURST,
-                                     RIG_PARAMETERS, wake_plan)
+from musculo_ros.core.config import (command_line_theta_d, config_from_file,
+                                     config_from_parameters, default_parameters,
+                                     load_parameter_file, MAX_BURST, RIG_PARAMETERS, wake_plan)
 from musculo_ros.core.errors import InvalidParameter
 import pytest
 
@@ -98,3 +98,17 @@ def test_a_wake_plan_beyond_the_largest_burst_names_wake_rate():
         wake_plan(1000.0, 1.0, 1.9)
     with pytest.raises(InvalidParameter, match='lower rate or real_time_factor'):
         wake_plan(10000.0, 100.0, 1000.0)
+
+
+def test_a_launch_files_theta_d_goes_in_only_when_given():
+    assert command_line_theta_d('') == []
+    assert command_line_theta_d('0.3') == [{'theta_d': 0.3}]
+    assert command_line_theta_d('1') == [{'theta_d': 1.0}]
+
+
+@pytest.mark.parametrize('text, message', [('abc', "must be a number in rad, got 'abc'"),
+                                           ('4', 'must lie in'), ('nan', 'must be finite')])
+def test_a_launch_files_bad_theta_d_is_refused_by_name(text, message):
+    with pytest.raises(InvalidParameter, match=message) as refused:
+        command_line_theta_d(text)
+    assert refused.value.parameter == 'theta_d'

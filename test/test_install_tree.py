@@ -7,7 +7,9 @@ import pathlib
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from conftest import executable, REPO
 import musculo_ros
+from musculo_ros.core.config import command_line_theta_d
 import pytest
+import yaml
 
 EXECUTABLES = ('sim_rig', 'commander', 'stability_monitor', 'stability_report',
                'closed_loop_demo', 'encoder_driver', 'basin_map', 'recorder', 'stability_map',
@@ -121,3 +123,75 @@ def test_rig_launch_file_starts_the_hardware_path():
     assert _evaluate_default(path, 'params_file') == share / 'config' / 'paper_rig_stable.yaml'
     assert _evaluate_default(path, 'encoder_params') == share / 'config' / 'encoder_cia406.yaml'
     assert (share / 'config' / 'joint_encoder.dbc').is_file()
+
+
+def _commander_parameters(path, params_file, theta_d):
+    """
+    Evaluate the commander's ``parameters`` in launch file ``path`` as launch would.
+
+    ``theta_d`` is the text of ``theta_d:=`` ('' when not given: the
+    argument's default), which is what ``LaunchConfiguration('theta_d')``
+    performs to; ``params_file`` the path its LaunchConfiguration gives,
+    ``sim_time`` False (use_sim_time's default).
+    """
+    tree = ast.parse(path.read_text())
+    assignments = {target.id: ast.unparse(node.value) for node in ast.walk(tree)
+                   if isinstance(node, ast.Assign) for target in node.targets
+                   if isinstance(target, ast.Name)}
+    assert assignments['theta_d'] == "LaunchConfiguration('theta_d')"
+    assert assignments['params_file'] == "LaunchConfiguration('params_file')"
+    assert _default_of(path, 'theta_d').value == ''
+    (commander,) = [n for n in _launch_nodes(path) if n['executable'].value == 'commander']
+    performed = [node for node in ast.walk(commander['parameters'])
+                 if isinstance(node, ast.Call) and ast.unparse(node) == 'theta_d.perform(context)']
+    assert len(performed) == 1, 'the commander reads theta_d:= once, when launched'
+
+    class Perform(ast.NodeTransformer):
+        def visit_Call(self, node):
+            return ast.Constant(theta_d) if node is performed[0] else self.generic_visit(node)
+
+    expression = ast.Expression(Perform().visit(commander['parameters']))
+    expression = ast.fix_missing_locations(expression)
+    return eval(compile(expression, str(path), 'eval'),
+                {'params_file': str(params_file), 'sim_time': False,
+                 'command_line_theta_d': command_line_theta_d})
+
+
+def _theta_d_of_the_commander_given(parameters, tmp_path):
+    """Start the commander with ``parameters`` as launch_ros passes them; return its theta_d."""
+    import rclpy
+    from musculo_ros.nodes.commander import Commander
+    arguments = ['--ros-args']
+    for index, entry in enumerate(parameters):
+        if isinstance(entry, dict):
+            # launch_ros writes a dict to a file under the wildcard node name
+            # (the commander is given no namespace) and passes files in order.
+            written = tmp_path / f'launch_params_{index}.yaml'
+            written.write_text(yaml.safe_dump({'/**': {'ros__parameters': entry}}))
+            entry = str(written)
+        arguments += ['--params-file', entry]
+    context = rclpy.Context()
+    rclpy.init(args=arguments, context=context)
+    try:
+        commander = Commander(context=context)
+        try:
+            return commander.get_parameter('theta_d').value
+        finally:
+            commander.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize('launch_file', ('sim.launch.py', 'rig.launch.py'))
+@pytest.mark.parametrize('given, expected', [('', 0.5), ('0.3', 0.3)])
+def test_the_parameter_files_theta_d_holds_unless_theta_d_is_given(launch_file, given, expected,
+                                                                   config_dir, tmp_path):
+    source = (config_dir / 'paper_rig_stable.yaml').read_text()
+    line = '    theta_d: 0.2617993877991494   # pi/12 rad\n'
+    assert source.count(line) == 1
+    params_file = tmp_path / 'theta_d_0.5.yaml'
+    params_file.write_text(source.replace(line, '    theta_d: 0.5\n'))
+    path = pathlib.Path(get_package_share_directory('musculo_ros')) / 'launch' / launch_file
+    parameters = _commander_parameters(path, params_file, given)
+    assert parameters[0] == str(params_file)
+    assert _theta_d_of_the_commander_given(parameters, tmp_path) == expected

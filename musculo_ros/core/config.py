@@ -233,6 +233,7 @@ _REQUIRED_IN_FILE = tuple(
     spec.name for spec in RIG_PARAMETERS
     if spec.name.split('.')[0] in ('geometry', 'dynamics', 'control') or spec.name == 'theta_d')
 _RIG_GROUPS = ('geometry', 'dynamics', 'control', 'analysis')
+_THETA_D = next(spec for spec in RIG_PARAMETERS if spec.name == 'theta_d')
 
 
 @dataclass(frozen=True)
@@ -344,6 +345,24 @@ def wake_plan(rate, real_time_factor, wake_rate):
                                             f'{per_wall_second:g} a wall second), more than '
                                             f'the {MAX_BURST} a burst may hold: {remedy}')
     return burst, burst / per_wall_second
+
+
+def command_line_theta_d(text: str) -> list:
+    """
+    Return the commander's parameters for a launch file's ``theta_d:=`` (``''``: not given).
+
+    launch_ros passes a node's parameters in order and the last definition of
+    a parameter wins, so a theta_d passed always would override the parameter
+    file's: it goes in only when given on the command line. Text that is no
+    number in range is refused here, naming theta_d, before any node starts.
+    """
+    if not text:
+        return []
+    try:
+        value = float(text)
+    except ValueError:
+        raise InvalidParameter('theta_d', f'must be a number in rad, got {text!r}') from None
+    return [{'theta_d': check_value(_THETA_D, value)}]
 
 
 def config_from_parameters(values):
