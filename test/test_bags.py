@@ -2,10 +2,13 @@
 
 import math
 import shutil
+import signal
 import sqlite3
 
+from conftest import DEADLINE
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.tools.bags import read_run, write_joint_bag
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
 
@@ -180,9 +183,9 @@ def test_a_topic_recorded_without_its_leading_slash_is_the_same_topic(tmp_path):
     assert recording.t[0] == pytest.approx(3.000000005)
 
 
-def test_a_bag_cut_short_by_a_killed_recorder_is_read_up_to_the_cut(tmp_path):
-    # Killed, the recorder leaves no metadata.yaml and an mcap file without its
-    # summary, ending inside a chunk: the whole chunks before the cut are the run.
+def test_an_mcap_file_cut_inside_a_chunk_is_read_up_to_the_cut(tmp_path):
+    # As a killed recorder leaves it: no metadata.yaml and an mcap file without
+    # its summary, ending inside a chunk; the whole chunks before the cut are the run.
     count = 20000  # several 1 MiB chunks
     t = 0.001 * np.arange(count)
     bag = write_joint_bag(tmp_path / 'bag', t, 0.1 + 0.01 * np.sin(t), np.cos(t),
@@ -207,3 +210,35 @@ def test_a_cut_too_early_to_hold_a_joint_state_is_an_error(tmp_path):
     storage_file = next(bag.glob('*.mcap'))
     storage_file.write_bytes(storage_file.read_bytes()[:200])
     assert 'cannot be read as a rosbag2 bag' in error_of(bag)
+
+
+def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp_path,
+                                                                   config_dir):
+    recorder = NodeProcess('recorder', ros_arguments(output=str(tmp_path / 'bag'),
+                                                     diagnostic_rate=10.0), tmp_path)
+    assert observer.spin_until(lambda: observer.recorder_status is not None, DEADLINE)
+    sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
+                                               rate=1000.0), tmp_path)
+    storage_file = tmp_path / 'bag' / 'bag.mcap'
+    try:
+        # A chunk on the disk: the file grows past its header only by whole chunks.
+        assert observer.spin_until(lambda: storage_file.stat().st_size > 2**20, 6 * DEADLINE)
+        recorder.process.kill()
+        assert recorder.stop() == -signal.SIGKILL
+        seen = list(observer.trajectory)
+    finally:
+        recorder.stop()
+        assert sim.stop() == 0
+    assert not (tmp_path / 'bag' / 'metadata.yaml').exists()
+    recording = read_run(tmp_path / 'bag')
+    assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early: ')
+    recorded = list(zip(recording.t, recording.theta, recording.omega))
+    assert len(recorded) > 0
+    assert np.all(np.diff(recording.t) > 0.0)  # in order, each sample once
+    assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))
+    # Each sample is one sim_rig sent, as the test subscriber heard it, from the
+    # subscriber's first sample on (before it, only the recorder listened): so
+    # no more were read than were sent, and none is corrupt.
+    heard = {t: (theta, omega) for t, theta, omega, _ in seen}
+    both = [(t, theta, omega) for t, theta, omega in recorded if t >= seen[0][0]]
+    assert both and all(heard.get(t) == (theta, omega) for t, theta, omega in both)

@@ -17,6 +17,7 @@ from conftest import DEADLINE, executable
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.recorder import Recorder
+from musculo_ros.tools.bags import read_run
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
@@ -234,18 +235,23 @@ def _message(raw, message_type):
     return deserialize_message(raw, message_type)
 
 
-def test_sigint_in_the_middle_of_a_run_leaves_a_complete_bag(observer, tmp_path, config_dir):
-    recorder = _recorder(tmp_path, storage='sqlite3', diagnostic_rate=10.0)
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_sigint_in_the_middle_of_a_run_leaves_a_complete_bag_within_the_grace(
+        observer, tmp_path, config_dir, storage):
+    recorder = _recorder(tmp_path, storage=storage, diagnostic_rate=10.0)
     assert observer.spin_until(lambda: observer.recorder_status is not None, DEADLINE)
     sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
                                                rate=500.0), tmp_path)
     try:
         assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 500,
                                    3 * DEADLINE)
-        # While sim_rig still publishes; the test subscriber keeps listening.
+        # While sim_rig still publishes, so that the drain runs its longest; the
+        # test subscriber keeps listening.
         recorder.process.send_signal(signal.SIGINT)
         assert observer.spin_until(lambda: recorder.process.poll() is not None, DEADLINE)
+        # Not the forced exit (status 1 and every thread's stack), 1.5 s after the signal.
         assert recorder.stop() == 0
+        assert 'stacks follow' not in recorder.output()
         sim.process.send_signal(signal.SIGINT)
         assert observer.spin_until(lambda: sim.process.poll() is not None, DEADLINE)
     finally:
@@ -278,30 +284,40 @@ def test_a_stop_at_any_moment_leaves_no_bag_or_a_readable_one(tmp_path, sig):
             assert (tmp_path / f'bag{index}' / 'metadata.yaml').is_file()
 
 
-def _limit_files_to_64_kib():
+# Room for the bag's first chunk (1 MiB) and not its second: a disk that fills.
+FILE_SIZE_LIMIT = 3 * 2**19
+
+
+def _limit_file_size():
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, signal.SIG_DFL)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (FILE_SIZE_LIMIT, resource.RLIM_INFINITY))
 
 
-def test_a_bag_that_cannot_be_written_ends_the_recorder(observer, tmp_path, config_dir):
-    # As on a full disk: the bag's first chunk (1 MiB) cannot reach the file.
+def test_a_bag_that_cannot_be_written_ends_the_recorder_by_itself(observer, tmp_path,
+                                                                  config_dir):
     with open(tmp_path / 'recorder.log', 'w') as log:
         recorder = subprocess.Popen(
             [executable('recorder'), *ros_arguments(output=str(tmp_path / 'bag'),
                                                     diagnostic_rate=10.0)],
-            stdout=log, stderr=subprocess.STDOUT, preexec_fn=_limit_files_to_64_kib)
+            stdout=log, stderr=subprocess.STDOUT, preexec_fn=_limit_file_size)
     sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
                                                rate=1000.0), tmp_path)
     try:
-        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 100,
-                                   3 * DEADLINE)
-        recorder.send_signal(signal.SIGINT)
-        assert recorder.wait(DEADLINE) == 1
+        # No signal: the recorder must end itself when the bag stops growing.
+        assert observer.spin_until(lambda: recorder.poll() is not None, 6 * DEADLINE)
+        assert recorder.returncode == 1
     finally:
         if recorder.poll() is None:
             recorder.kill()
         assert sim.stop() == 0
     output = (tmp_path / 'recorder.log').read_text()
-    assert f'output: cannot write the bag {tmp_path / "bag"}: File too large' in output
+    errors = [line for line in output.splitlines() if '[ERROR]' in line]
+    assert len(errors) == 1, output
+    assert f'output: cannot write the bag {tmp_path / "bag"}: File too large' in errors[0]
     assert 'Traceback' not in output
+    # What reached the file before the limit is the run up to there.
+    recording = read_run(tmp_path / 'bag')
+    assert len(recording.t) > 0
+    assert np.all(np.diff(recording.t) > 0.0)
+    assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))

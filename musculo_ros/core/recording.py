@@ -12,7 +12,8 @@ in process:
   again (:func:`refuses`): when some publisher cannot serve it;
 - and :class:`BagWriter`, a rosbag2 bag (mcap or sqlite3, format version
   9, the one Jazzy writes) of already serialised messages with the Jazzy
-  message definitions, which refuses to overwrite anything.
+  message definitions, which refuses to overwrite anything, and which
+  commits a sqlite3 bag every :data:`FLUSH_PERIOD`.
 
 QoS values are those of :mod:`rosbags.interfaces`, whose enumerations carry
 rmw's numbers, so that the recorded ``offered_qos_profiles`` are what
@@ -24,6 +25,7 @@ import datetime
 import enum
 import pathlib
 import sqlite3
+import time
 
 from musculo_ros.core.errors import InvalidParameter
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
@@ -38,6 +40,9 @@ BAG_VERSION = 9
 # reports it and rosbag2 writes it: the largest int64 of nanoseconds.
 _INFINITE_NS = 2**63 - 1
 INFINITE = QosTime(*divmod(_INFINITE_NS, 10**9))
+# Longest a message waits in memory before it is written to the storage
+# file (s): what a killed recorder may lose, and what closing has left to do.
+FLUSH_PERIOD = 1.0
 
 
 class Storage(str, enum.Enum):
@@ -112,9 +117,15 @@ class BagWriter:
     ``parameter``). Topics are added once, with the QoS their publishers
     offered; :meth:`close` finishes the bag (the mcap summary, the sqlite3
     commit, ``metadata.yaml``) and may be called again.
+
+    A sqlite3 bag is committed at the first write ``flush_period`` seconds
+    (on ``clock``) after the last commit, and at every :meth:`flush_if_due`
+    then: without it, rosbags writes the whole bag in one transaction, which
+    a killed recorder loses and whose commit at the close grows with the bag.
     """
 
-    def __init__(self, path, storage=Storage.MCAP, parameter='output'):
+    def __init__(self, path, storage=Storage.MCAP, parameter='output',
+                 flush_period=FLUSH_PERIOD, clock=time.monotonic):
         self.path = pathlib.Path(path)
         self.storage = Storage(storage)
         self._parameter = parameter
@@ -134,6 +145,9 @@ class BagWriter:
         self._connections = {}
         self._counts = {}
         self._types = {}
+        self._flush_period = flush_period
+        self._clock = clock
+        self._flushed_at = clock()
         self.closed = False
 
     def knows(self, message_type):
@@ -167,6 +181,23 @@ class BagWriter:
         except (OSError, WriterError, sqlite3.Error) as error:
             raise self._failure(error) from None
         self._counts[topic] += 1
+        self.flush_if_due()
+
+    def flush_if_due(self):
+        """
+        Put what was written on the file if ``flush_period`` has passed since the last time.
+
+        Raises :class:`InvalidParameter` as :meth:`write` does.
+        """
+        now = self._clock()
+        if self.closed or now - self._flushed_at < self._flush_period:
+            return
+        self._flushed_at = now
+        try:
+            if self.storage is Storage.SQLITE3:
+                self._writer.storage.conn.commit()
+        except (OSError, sqlite3.Error) as error:
+            raise self._failure(error) from None
 
     def _failure(self, error):
         reason = getattr(error, 'strerror', None) or ' '.join(str(error).split())

@@ -23,8 +23,13 @@ started, and what it holds so far, is visible to the experimenter and to
 a harness that must not begin a run before the recorder hears it.
 
 An existing ``output`` is refused (exit status 2). On SIGINT or SIGTERM
-the recorder first takes what is still queued for it, then closes the bag
-and logs how many messages it holds per topic.
+the recorder first takes what is still queued for it (at most
+:data:`DRAIN_TIME`), then closes the bag and logs how many messages it
+holds per topic: all within the forced-exit grace every node keeps
+(:data:`musculo_ros.nodes.shutdown.GRACE`). Closing takes little time
+whatever the length of the bag: an mcap bag writes its last chunk and its
+summary, a sqlite3 bag commits what came since its last commit, one
+:data:`musculo_ros.core.recording.FLUSH_PERIOD` at most.
 """
 
 import importlib
@@ -34,9 +39,10 @@ import time
 from musculo_ros.core.config import RECORDER_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.monitor_rules import Level
-from musculo_ros.core.recording import BagWriter, default_output, qos_time, refuses
+from musculo_ros.core.recording import BagWriter, default_output, FLUSH_PERIOD, qos_time
+from musculo_ros.core.recording import refuses
 from musculo_ros.core.recording import requested_qos, Storage
-from musculo_ros.nodes import shutdown, topics
+from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_parameters, run
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -46,11 +52,10 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 
 # Queue depth of every subscription: a stalled recorder keeps up to this many.
 RECORD_DEPTH = 1000
-# Closing a long bag may take longer than a node's usual grace; ros2 launch
-# sends SIGTERM 5 s after its SIGINT.
-CLOSE_GRACE = 5.0
-# On a stop: keep taking messages until none came for QUIET_TIME, at most DRAIN_TIME.
-DRAIN_TIME = 1.0
+# On a stop: keep taking messages until none came for QUIET_TIME, at most
+# DRAIN_TIME, so that the drain, the close and the teardown fit in the
+# forced-exit grace of shutdown.GRACE (1.5 s) even while publishers still send.
+DRAIN_TIME = 0.5
 QUIET_TIME = 0.1
 
 
@@ -126,6 +131,8 @@ class Recorder(Node):
         self.create_timer(values['discovery_period'], self._discover, clock=steady)
         self._status_timer = self.create_timer(1.0 / values['diagnostic_rate'],
                                                self._publish_status, clock=steady)
+        # What came before a quiet spell reaches the file too.
+        self.create_timer(FLUSH_PERIOD, self._flush, clock=steady)
         self.get_logger().info(f'recording {", ".join(self._wanted)} into {self._bag.path} '
                                f'({self._bag.storage})')
 
@@ -206,10 +213,22 @@ class Recorder(Node):
         try:
             self._bag.write(topic, stamp, data)
         except InvalidParameter as error:
-            self.get_logger().error(f'{error}; stopping, the bag keeps what was written')
-            self.stop_requested, self.exit_status = True, 1
+            self._fail(error)
             return
         self.received += 1
+
+    def _flush(self):
+        if self.stop_requested or self._bag.closed:
+            return
+        try:
+            self._bag.flush_if_due()
+        except InvalidParameter as error:
+            self._fail(error)
+
+    def _fail(self, error):
+        # The one error line: the node ends itself, with exit status 1.
+        self.get_logger().error(f'{error}; stopping, the bag keeps what was written')
+        self.stop_requested, self.exit_status = True, 1
 
     def _publish_status(self):
         values = {'output': str(self._bag.path), 'storage': str(self._bag.storage)}
@@ -249,8 +268,10 @@ class Recorder(Node):
         try:
             self._bag.close()
         except InvalidParameter as error:
-            self.get_logger().error(str(error))
-            self.exit_status = 1
+            if self.exit_status == 0:
+                self.get_logger().error(str(error))
+                self.exit_status = 1
+            # else: the write that failed has been reported, and the close fails with it.
         counts = self._bag.counts()
         total = sum(item.count for item in counts)
         per_topic = ', '.join(f'{item.topic} {item.count}' for item in counts) or 'nothing'
@@ -272,7 +293,6 @@ def _describe(qos_list):
 
 
 def main(args=None):
-    shutdown.GRACE = CLOSE_GRACE
     return run(Recorder, args)
 
 
