@@ -18,6 +18,7 @@
       cyclic_period_ms: 2      # TPDO1 every 2 ms (object 0x6200): 500 Hz
       signed: false            # U32 position; true for vendors that send I32
       heartbeat_ms: 100        # written to 0x1017: reboots show in the heartbeat
+      sdo_timeout: 1.0         # s for each SDO answer, one retry; raise it behind a slow adapter
       counts_per_revolution: 16384   # a 14-bit single-turn resolution
       direction: 1             # -1 if the angle grows the wrong way
       zero_offset: 0.0         # rad; the zero service writes it

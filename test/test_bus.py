@@ -4,7 +4,8 @@ import threading
 
 import can
 from conftest import wait_until
-from musculo_ros.can.bus import bus_options, BusReader, MAX_BATCH, open_bus, receive_filters
+from musculo_ros.can.bus import (Backoff, bus_options, BusReader, MAX_BATCH, open_bus,
+                                 receive_filters)
 from musculo_ros.core.errors import InvalidParameter
 import pytest
 
@@ -88,3 +89,17 @@ def test_a_stop_ends_the_reader_without_a_failure():
     bus.released.set()
     assert wait_until(lambda: not reader.alive)
     assert failures == []
+
+
+def test_backoff_doubles_up_to_its_maximum_and_resets():
+    backoff = Backoff(0.1, 1.0)
+    assert [backoff.next_delay() for _ in range(6)] == [0.1, 0.2, 0.4, 0.8, 1.0, 1.0]
+    backoff.reset()
+    assert backoff.next_delay() == 0.1
+
+
+def test_the_driver_reopens_from_a_tenth_of_a_second_up_to_five_seconds():
+    # The schedule the encoder driver uses (its defaults), as the README states it.
+    backoff = Backoff()
+    delays = [backoff.next_delay() for _ in range(10)]
+    assert delays == pytest.approx([0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 5.0, 5.0, 5.0, 5.0])

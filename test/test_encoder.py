@@ -1,9 +1,9 @@
-"""Counts to joint angle, unwrapping, velocity, the frame watch and back-off (no ROS, no CAN)."""
+"""Counts to joint angle, unwrapping, velocity, and the frame watch (no ROS, no CAN)."""
 
 import math
 
 from hypothesis import given, strategies as st
-from musculo_ros.core.encoder import (Backoff, EncoderScaling, FrameWatch, LinkState,
+from musculo_ros.core.encoder import (EncoderScaling, FrameWatch, LinkState,
                                       Unwrapper, VelocityEstimator)
 from musculo_ros.core.errors import InvalidParameter
 import pytest
@@ -123,13 +123,6 @@ def test_the_frame_watch_times_out_and_recovers():
     watch.decoded(3.6)
     assert watch.state(3.6) is LinkState.OK
     assert watch.frames_decoded == 201
-
-
-def test_backoff_doubles_up_to_its_maximum_and_resets():
-    backoff = Backoff(0.1, 1.0)
-    assert [backoff.next_delay() for _ in range(6)] == [0.1, 0.2, 0.4, 0.8, 1.0, 1.0]
-    backoff.reset()
-    assert backoff.next_delay() == 0.1
 
 
 def test_a_centred_unwrapper_reads_a_first_u32_value_as_negative():

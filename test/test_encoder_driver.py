@@ -18,6 +18,7 @@ from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from musculo_ros.can import cia406
 from musculo_ros.can.bus import bus_options, open_bus
+from musculo_ros.can.protocols import SDO_TIMEOUT
 from musculo_ros.can.sim_encoder import SimulatedEncoder
 from musculo_ros.core.config import check_value, ENCODER_DRIVER_PARAMETERS, load_parameter_file
 from musculo_ros.core.encoder import EncoderScaling
@@ -30,6 +31,8 @@ from std_srvs.srv import Trigger
 
 DBC_FILE = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'joint_encoder.dbc'
 TPDO1 = cia406.tpdo1_cob_id(1)
+ENCODER_THERE = {'encoder__sdo_timeout': SDO_TIMEOUT}
+NMT_START_NODE_1 = bytes([0x01, 0x01])
 
 
 def channel():
@@ -37,8 +40,11 @@ def channel():
 
 
 def driver(in_process, bus_channel, bus_factory=open_bus, **parameters):
+    # No device answers SDO on a raw bus: a short SDO timeout keeps configure
+    # quick there. The tests with an encoder give it the default (ENCODER_THERE).
     values = {'can.interface': 'virtual', 'can.channel': bus_channel,
-              'encoder.nmt_start': False, 'encoder.cyclic_period_ms': 0}
+              'encoder.nmt_start': False, 'encoder.cyclic_period_ms': 0,
+              'encoder.sdo_timeout': 0.05}
     values.update({name.replace('__', '.'): value for name, value in parameters.items()})
     overrides = [Parameter(name, value=value) for name, value in values.items()]
     return in_process.add(EncoderDriver(bus_factory=bus_factory, context=in_process.context,
@@ -213,7 +219,7 @@ def encoder(bus_channel):
 def test_nmt_start_and_the_cyclic_timer_are_sent_and_frames_flow(
         in_process, bus_channel, encoder, capfd):
     node = driver(in_process, bus_channel[0], encoder__nmt_start=True,
-                  encoder__cyclic_period_ms=5)
+                  encoder__cyclic_period_ms=5, **ENCODER_THERE)
     inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
     assert wait_until(lambda: str(encoder.state) == 'operational')
     assert encoder.cyclic_period == 0.005
@@ -232,7 +238,7 @@ def test_nmt_start_and_the_cyclic_timer_are_sent_and_frames_flow(
 def test_a_reboot_of_the_encoder_sends_the_start_sequence_again(
         in_process, bus_channel, encoder):
     node = driver(in_process, bus_channel[0], encoder__nmt_start=True,
-                  encoder__cyclic_period_ms=2)
+                  encoder__cyclic_period_ms=2, **ENCODER_THERE)
     assert wait_until(lambda: str(encoder.state) == 'operational')
     encoder.reboot()
     assert in_process.spin_until(lambda: node.status_values()['reboots'] == '1')
@@ -246,7 +252,7 @@ def test_an_sdo_abort_is_reported_by_name(in_process, bus_channel, capfd):
     network.add_node(canopen.LocalNode(1, canopen.ObjectDictionary()))
     network.connect()
     try:
-        node = driver(in_process, bus_channel[0], encoder__cyclic_period_ms=5)
+        node = driver(in_process, bus_channel[0], encoder__cyclic_period_ms=5, **ENCODER_THERE)
         assert node.status_values()['state'] in ('waiting for frames', 'ok')
         err = capfd.readouterr().err
         assert 'cyclic timer 0x6200' in err and 'Object does not exist' in err
@@ -259,7 +265,7 @@ def test_an_sdo_abort_is_reported_by_name(in_process, bus_channel, capfd):
 def test_frames_stop_error_within_the_timeout_and_no_joint_states_then_ok(
         in_process, bus_channel):
     name, bus = bus_channel
-    node = driver(in_process, name, encoder__timeout=0.2)
+    node = driver(in_process, name, encoder__timeout=0.2, diagnostic_rate=10.0)
     inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
     statuses = []
     topics.subscription(in_process.nodes[-1], topics.DIAGNOSTICS, lambda m: statuses.extend(
@@ -271,8 +277,10 @@ def test_frames_stop_error_within_the_timeout_and_no_joint_states_then_ok(
     level, message, values = statuses[-1]
     assert values['state'] == 'timeout' and 'no position frame' in message
     assert float(values['last_frame_age']) > 0.2
-    count = len(inbox)
-    in_process.spin_until(lambda: False, timeout=0.5)
+    count, seen = len(inbox), len(statuses)
+    # Through five more periodic statuses, every one of them ERROR, no joint state goes out.
+    assert in_process.spin_until(lambda: len(statuses) >= seen + 5)
+    assert all(level == 2 for level, _, _ in statuses[seen:])
     assert len(inbox) == count  # a stale angle is never republished
     resumed = iter(range(20, 10 ** 6))
 
@@ -310,9 +318,11 @@ class FlakyBus:
     """A virtual bus that can be unplugged: receiving and opening then fail."""
 
     unplugged = threading.Event()
+    refused = 0  # openings refused while unplugged
 
     def __init__(self, channel_name, can_ids):
         if self.unplugged.is_set():
+            FlakyBus.refused += 1
             raise can.CanInitializationError('no such device')
         self._bus = can.Bus(interface='virtual', channel=channel_name,
                             can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in can_ids])
@@ -338,10 +348,11 @@ def test_the_bus_goes_away_and_comes_back_and_the_driver_reconnects(in_process, 
     inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
     assert in_process.spin_until(lambda: node.status_values()['active'] == 'true')
     send_each(in_process, bus, inbox, [1, 2, 3])
+    FlakyBus.refused = 0
     FlakyBus.unplugged.set()
     assert in_process.spin_until(lambda: node.status_values()['state'] == 'bus down')
     assert node.status_values()['bus_errors'] == '1'
-    in_process.spin_until(lambda: False, timeout=0.5)  # a few failed reopen attempts
+    assert in_process.spin_until(lambda: FlakyBus.refused >= 3)  # failed reopen attempts
     assert node.status_values()['state'] == 'bus down'
     FlakyBus.unplugged.clear()
     assert in_process.spin_until(lambda: node.status_values()['reconnects'] == '1')
@@ -359,11 +370,8 @@ def _call(in_process, client, request):
     return future.result()
 
 
-def test_lifecycle_transitions_through_the_services(in_process, bus_channel):
-    name, bus = bus_channel
-    node = driver(in_process, name, autostart=False)
-    probe = in_process.probe()
-    inbox = Inbox(probe, topics.JOINT_STATES)
+def _lifecycle(in_process, probe):
+    """Return ``state()`` and ``transition(id)``, through the driver's lifecycle services."""
     get_state = probe.create_client(GetState, '/encoder_driver/get_state')
     change = probe.create_client(ChangeState, '/encoder_driver/change_state')
 
@@ -373,7 +381,15 @@ def test_lifecycle_transitions_through_the_services(in_process, bus_channel):
     def transition(transition_id):
         return _call(in_process, change, ChangeState.Request(
             transition=Transition(id=transition_id))).success
+    return state, transition
 
+
+def test_lifecycle_transitions_through_the_services(in_process, bus_channel):
+    name, bus = bus_channel
+    node = driver(in_process, name, autostart=False)
+    probe = in_process.probe()
+    inbox = Inbox(probe, topics.JOINT_STATES)
+    state, transition = _lifecycle(in_process, probe)
     assert state() == State.PRIMARY_STATE_UNCONFIGURED
     assert node.status_values()['state'] == 'bus down'
     assert transition(Transition.TRANSITION_CONFIGURE)
@@ -458,7 +474,7 @@ def test_a_refused_cyclic_timer_still_gets_the_encoder_started(in_process, bus_c
     network.connect()
     try:
         driver(in_process, bus_channel[0], encoder__nmt_start=True, encoder__cyclic_period_ms=5,
-               encoder__heartbeat_ms=0)
+               encoder__heartbeat_ms=0, **ENCODER_THERE)
         assert wait_until(lambda: local.nmt.state == 'OPERATIONAL')
         assert 'NMT start sent to node 1' in capfd.readouterr().err
     finally:
@@ -496,8 +512,107 @@ def test_a_lost_nmt_start_is_sent_again(in_process, bus_channel):
     try:
         network.unsubscribe(0, local.nmt.on_command)  # it loses every NMT command ...
         local.nmt.send_command(0x80)  # ... and stays pre-operational, beating
-        driver(in_process, name, encoder__nmt_start=True, encoder__heartbeat_ms=0)
+        driver(in_process, name, encoder__nmt_start=True, encoder__heartbeat_ms=0,
+               **ENCODER_THERE)
         assert in_process.spin_until(lambda: starts.count(bytes([0x01, 0x01])) >= 2)
     finally:
         local.nmt.stop_heartbeat()
+        network.disconnect()
+
+
+def test_configure_fails_on_a_bus_that_cannot_be_opened_and_says_why(
+        in_process, bus_channel, capfd):
+    def absent(interface, channel_name, bitrate, options, can_ids):
+        raise can.CanInitializationError('no such device')
+    node = driver(in_process, bus_channel[0], autostart=False, bus_factory=absent)
+    state, transition = _lifecycle(in_process, in_process.probe())
+    assert not transition(Transition.TRANSITION_CONFIGURE)
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert node.status_values()['state'] == 'bus down'
+    assert (f'cannot open virtual {bus_channel[0]} at 1000000 bit/s: no such device'
+            in capfd.readouterr().err)
+
+
+def test_under_autostart_a_failed_configure_is_tried_again_until_the_bus_opens(
+        in_process, bus_channel, capfd):
+    name, bus = bus_channel
+    attempts = []
+
+    def late(interface, channel_name, bitrate, options, can_ids):
+        attempts.append(channel_name)
+        if len(attempts) < 4:
+            raise can.CanInitializationError('no such device')
+        return open_bus(interface, channel_name, bitrate, options, can_ids)
+    node = driver(in_process, name, bus_factory=late)
+    inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
+    assert in_process.spin_until(lambda: node.status_values()['active'] == 'true')
+    assert len(attempts) == 4  # three failures, each retried after its back-off
+    err = capfd.readouterr().err
+    assert 'no such device' in err and 'configure failed: trying again in 0.1 s' in err
+    send_each(in_process, bus, inbox, [7])
+    assert positions(inbox) == pytest.approx([2 * math.pi * 7 / 16384])
+
+
+def test_emcy_frames_are_counted_and_logged_with_their_error_code(
+        in_process, bus_channel, capfd):
+    name, bus = bus_channel
+    node = driver(in_process, name)
+    assert in_process.spin_until(lambda: node.status_values()['active'] == 'true')
+    emcy = cia406.emcy_cob_id(1)
+    for data in (bytes([0x10, 0x73, 0x01, 1, 2, 3, 4, 5]),  # 0x7310, register 0x01
+                 bytes([0x00, 0x42, 0x09, 0, 0, 0, 0, 0]),
+                 bytes(3)):  # no EMCY frame: malformed
+        bus.send(can.Message(arbitration_id=emcy, is_extended_id=False, data=data))
+    assert in_process.spin_until(lambda: node.status_values()['emergencies'] == '2'
+                                 and node.status_values()['malformed_frames'] == '1')
+    err = capfd.readouterr().err
+    assert ('the encoder reports an emergency: error code 0x7310, register 0x01, vendor data '
+            '0102030405') in err
+
+
+def _nmt_starts(listener, starts):
+    """Take what ``listener`` received; return how many NMT starts of node 1 it holds so far."""
+    while (message := listener.recv(0.0)) is not None:
+        if message.arbitration_id == cia406.NMT_COB_ID and bytes(message.data) == NMT_START_NODE_1:
+            starts.append(message)
+    return len(starts)
+
+
+def test_after_a_reconnect_the_start_sequence_runs_again(in_process, bus_channel, encoder):
+    name, listener = bus_channel
+    FlakyBus.unplugged.clear()
+    node = driver(in_process, name, encoder__nmt_start=True, **ENCODER_THERE,
+                  bus_factory=lambda interface, channel_name, bitrate, options, can_ids:
+                  FlakyBus(channel_name, can_ids))
+    starts = []
+    assert in_process.spin_until(lambda: _nmt_starts(listener, starts) == 1
+                                 and str(encoder.state) == 'operational')
+    FlakyBus.unplugged.set()
+    assert in_process.spin_until(lambda: node.status_values()['state'] == 'bus down')
+    FlakyBus.unplugged.clear()
+    assert in_process.spin_until(lambda: node.status_values()['reconnects'] == '1')
+    assert in_process.spin_until(lambda: _nmt_starts(listener, starts) == 2)
+
+
+def test_an_sdo_request_lost_once_is_sent_again(in_process, bus_channel, capfd):
+    import canopen
+    from musculo_ros.can.sim_encoder import object_dictionary
+    name, _ = bus_channel
+    network = canopen.Network(can.Bus(interface='virtual', channel=name))
+    local = canopen.LocalNode(1, object_dictionary(heartbeat_ms=0, cyclic_period_ms=0))
+    network.add_node(local)
+    network.connect()
+    requests = []
+
+    def lossy(can_id, data, timestamp):  # the first request is lost on the way
+        requests.append(bytes(data))
+        if len(requests) > 1:
+            local.sdo.on_request(can_id, data, timestamp)
+    network.unsubscribe(local.sdo.rx_cobid, local.sdo.on_request)
+    network.subscribe(local.sdo.rx_cobid, lossy)
+    try:
+        driver(in_process, name, encoder__heartbeat_ms=0, **ENCODER_THERE)
+        assert 'device type 0x00020196' in capfd.readouterr().err
+        assert len(requests) == 2 and requests[0] == requests[1]  # the same read, once more
+    finally:
         network.disconnect()

@@ -1,7 +1,9 @@
 """The encoder protocols: the registry, CiA 406 events, the DBC decoder (no ROS, no bus)."""
 
 import pathlib
+import uuid
 
+import can
 import cantools
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import MalformedFrame, NmtState
@@ -94,3 +96,55 @@ def test_a_file_that_is_no_dbc_names_the_parameter(tmp_path):
     with pytest.raises(InvalidParameter) as error:
         DbcProtocol(str(tmp_path / 'missing.dbc'), 'JointEncoder', 'position_counts')
     assert 'cannot read' in str(error.value)
+
+
+class Clock:
+    """A monotonic clock the test moves by hand."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_an_encoder_left_pre_operational_is_started_again_at_most_once_a_second():
+    # Every NMT start is lost: the encoder beats pre-operational every 50 ms,
+    # for 10 s of the test's clock. The driver's loop, with that clock.
+    clock = Clock()
+    protocol = Cia406Protocol(nmt_start=True, clock=clock)
+    bus = can.Bus(interface='virtual', channel=f'nmt-{uuid.uuid4().hex[:8]}')
+    protocol.attach(bus)
+    starts = []
+    try:
+        protocol.defer_start()  # silent at configure
+        for beat in range(200):
+            clock.now = 100.0 + 0.05 * beat
+            protocol.handle(0x701, bytes([0x7F]), clock.now)
+            if protocol.wants_start():
+                report = protocol.start()
+                assert report == [(True, 'NMT start sent to node 1')]
+                starts.append(clock.now)
+    finally:
+        protocol.detach()
+        bus.shutdown()
+    gaps = [later - earlier for earlier, later in zip(starts, starts[1:])]
+    assert starts[0] == 100.0  # heard: started at once
+    assert len(starts) >= 5  # and started again while it stays pre-operational ...
+    assert min(gaps) >= 1.0 - 1e-9  # ... at most once a second
+
+
+def test_an_encoder_that_goes_operational_is_not_started_again():
+    clock = Clock()
+    protocol = Cia406Protocol(nmt_start=True, clock=clock)
+    bus = can.Bus(interface='virtual', channel=f'nmt-{uuid.uuid4().hex[:8]}')
+    protocol.attach(bus)
+    try:
+        protocol.start()
+        for beat in range(100):
+            clock.now = 100.0 + 0.05 * beat
+            protocol.handle(0x701, bytes([0x05]), clock.now)  # operational
+            assert not protocol.wants_start()
+    finally:
+        protocol.detach()
+        bus.shutdown()

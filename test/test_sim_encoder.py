@@ -6,7 +6,7 @@ import uuid
 
 import can
 import canopen
-from conftest import wait_until
+from conftest import DEADLINE, wait_until
 from hypothesis import given, strategies as st
 from musculo_ros.can import cia406
 from musculo_ros.can.sim_encoder import counts_of, SimulatedEncoder
@@ -42,28 +42,54 @@ def rig_bus():
     master.shutdown()
 
 
-def _frames(bus, can_id, window=0.5):
-    """Return the frames of ``can_id`` received within ``window`` s (heartbeats never stop)."""
+def _frames_until(bus, can_id, last, timeout=DEADLINE):
+    """
+    Return the frames of ``can_id`` received up to the first for which ``last(frame)`` holds.
+
+    None when none comes within ``timeout`` s.
+    """
     found = []
-    deadline = time.monotonic() + window
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         message = bus.recv(max(0.0, deadline - time.monotonic()))
         if message is not None and message.arbitration_id == can_id:
             found.append(message)
-    return found
+            if last(message):
+                return found
+    return None
+
+
+def _all_sent_before(bus, moment):
+    """
+    Return every frame received before the first heartbeat of node 2 sent after ``moment``.
+
+    The virtual bus stamps each frame as it is sent and delivers in order:
+    what comes before a heartbeat sent after ``moment`` holds everything
+    that was sent until then.
+    """
+    found = []
+    deadline = time.monotonic() + DEADLINE
+    while time.monotonic() < deadline:
+        message = bus.recv(max(0.0, deadline - time.monotonic()))
+        if message is None:
+            continue
+        if message.arbitration_id == 0x702 and message.timestamp > moment:
+            return found
+        found.append(message)
+    raise AssertionError(f'no heartbeat within {DEADLINE} s')
 
 
 def test_it_boots_up_sends_heartbeats_and_tpdo1_only_when_operational(rig_bus):
     master, encoder = rig_bus
     encoder.start()
-    heartbeats = _frames(master, 0x702)
-    assert heartbeats[0].data == bytearray([0x00])  # boot-up
-    assert heartbeats[-1].data == bytearray([0x7F])  # pre-operational
+    heartbeats = _frames_until(master, 0x702, lambda m: m.data == bytearray([0x7F]))
+    assert heartbeats[0].data == bytearray([0x00])  # boot-up, then pre-operational
     assert not encoder.publish(0.0, 0.5)
     master.send(can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x01, 0x02])))
     assert wait_until(lambda: str(encoder.state) == 'operational')
     assert encoder.publish(1.0, math.pi / 2)
-    tpdo = _frames(master, 0x182, window=0.2)
+    sent = _all_sent_before(master, time.time())
+    tpdo = [m for m in sent if m.arbitration_id == 0x182]
     assert len(tpdo) == 1 and cia406.decode_position(tpdo[0].data, False) == 1024
 
 
@@ -90,10 +116,11 @@ def test_an_nmt_reset_reboots_it(rig_bus):
     encoder.start()
     master.send(can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x01, 0x00])))
     assert wait_until(lambda: str(encoder.state) == 'operational')
-    _frames(master, 0x702, window=0.1)  # drain
+    # Past the first boot-up frame: read up to an operational heartbeat.
+    assert _frames_until(master, 0x702, lambda m: m.data == bytearray([0x05]))
     master.send(can.Message(arbitration_id=0, is_extended_id=False, data=bytes([0x81, 0x02])))
     assert wait_until(lambda: str(encoder.state) == 'pre-operational')
-    assert bytearray([0x00]) in [m.data for m in _frames(master, 0x702)]
+    assert _frames_until(master, 0x702, lambda m: m.data == bytearray([0x00]))  # boot-up
 
 
 @pytest.mark.parametrize('rate, expected', [(500, 1000), (1000, 1000), (200, 800)])

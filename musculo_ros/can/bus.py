@@ -10,6 +10,7 @@ its own thread and hands each frame to a callback; when the bus raises
 (an adapter unplugged, an interface taken down) it reports the error
 once and stops, so that its owner can close the bus and reopen it.
 python-can's ``Notifier`` would keep calling a dead bus instead.
+:class:`Backoff` spaces the attempts to open it again.
 """
 
 import threading
@@ -21,6 +22,10 @@ from musculo_ros.core.errors import InvalidParameter
 RECEIVE_TIMEOUT = 0.1
 # Most frames taken off the bus at once, before they are handed on.
 MAX_BATCH = 256
+# The first wait before reopening a bus that went away, and the longest (s):
+# quick after a glitch, and no busier than this while an adapter stays unplugged.
+REOPEN_FIRST = 0.1
+REOPEN_CEILING = 5.0
 
 
 def bus_options(text):
@@ -143,3 +148,22 @@ class BusReader:
     @property
     def alive(self):
         return self._thread.is_alive()
+
+
+class Backoff:
+    """Delays between attempts to open a bus: doubling from ``initial`` up to ``maximum``."""
+
+    def __init__(self, initial: float = REOPEN_FIRST, maximum: float = REOPEN_CEILING):
+        self.initial = initial
+        self.maximum = maximum
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again from ``initial`` (the bus opened)."""
+        self._next = self.initial
+
+    def next_delay(self) -> float:
+        """Return the delay (s) before the next attempt, and lengthen the one after."""
+        delay = self._next
+        self._next = min(self._next * 2.0, self.maximum)
+        return delay

@@ -28,10 +28,14 @@ import canopen
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import MalformedFrame, NmtCommand, NmtState
+from musculo_ros.core.config import default_parameters, ENCODER_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
 
-# Longest an SDO transfer waits for the encoder's answer (s).
-SDO_TIMEOUT = 0.5
+# Longest an SDO request waits for the encoder's answer (s), by default.
+SDO_TIMEOUT = default_parameters(ENCODER_PARAMETERS)['encoder.sdo_timeout']
+# Tries of an SDO request before it counts as unanswered: one lost frame, or
+# an answer late on a loaded machine or behind a slow adapter, is not a fault.
+SDO_TRIES = 2
 # A pre-operational heartbeat within this long of a start sequence is that
 # sequence still taking effect, not a reboot (s).
 _START_GRACE = 1.0
@@ -139,7 +143,7 @@ class Cia406Protocol(EncoderProtocol):
     field_range = 2 ** 32  # U32 or I32: a negative position sent as U32 wraps here
 
     def __init__(self, node_id=1, signed=False, nmt_start=True, cyclic_period_ms=0,
-                 heartbeat_ms=0, sdo_timeout=SDO_TIMEOUT):
+                 heartbeat_ms=0, sdo_timeout=SDO_TIMEOUT, clock=time.monotonic):
         if not 1 <= node_id <= 127:
             raise InvalidParameter('encoder.node_id', f'must lie in [1, 127], got {node_id}')
         for name, value in (('encoder.cyclic_period_ms', cyclic_period_ms),
@@ -152,6 +156,7 @@ class Cia406Protocol(EncoderProtocol):
         self.cyclic_period_ms = cyclic_period_ms
         self.heartbeat_ms = heartbeat_ms
         self.sdo_timeout = sdo_timeout
+        self._clock = clock  # monotonic seconds; a test's own clock for the retry decisions
         self.bus = None
         self.state = None  # NmtState of the last heartbeat
         self.emergencies = 0
@@ -170,7 +175,7 @@ class Cia406Protocol(EncoderProtocol):
     def from_parameters(cls, values):
         return cls(values['encoder.node_id'], values['encoder.signed'],
                    values['encoder.nmt_start'], values['encoder.cyclic_period_ms'],
-                   values['encoder.heartbeat_ms'])
+                   values['encoder.heartbeat_ms'], values['encoder.sdo_timeout'])
 
     def describe(self):
         return f'CiA 406 encoder, node {self.node_id}'
@@ -185,6 +190,7 @@ class Cia406Protocol(EncoderProtocol):
         network = canopen.Network(bus)
         node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
         node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+        node.sdo.MAX_RETRIES = SDO_TRIES  # canopen counts the first request among its tries
         network.add_node(node)
         self._network, self._node = network, node
 
@@ -206,7 +212,7 @@ class Cia406Protocol(EncoderProtocol):
     def _on_heartbeat(self, state):
         with self._lock:
             previous, self.state = self.state, state
-            settled = time.monotonic() - self._started_at > _START_GRACE
+            settled = self._clock() - self._started_at > _START_GRACE
             # A boot-up frame, or a fall back from operational or stopped (a
             # reset the driver did not see the boot-up of), needs a new start.
             if state is NmtState.BOOT_UP or (
@@ -232,7 +238,7 @@ class Cia406Protocol(EncoderProtocol):
     def wants_start(self):
         """Return whether to run the start sequence now (at most once a second)."""
         with self._lock:
-            return self._restart and time.monotonic() - self._started_at >= _RETRY
+            return self._restart and self._clock() - self._started_at >= _RETRY
 
     def defer_start(self):
         """Start once the encoder is heard (it did not answer at start-up)."""
@@ -269,7 +275,7 @@ class Cia406Protocol(EncoderProtocol):
         """
         with self._lock:
             self._restart = False
-            self._started_at = time.monotonic()
+            self._started_at = self._clock()
         report = []
         writes = ((cia406.PRODUCER_HEARTBEAT_TIME, self.heartbeat_ms, 'heartbeat time 0x1017'),
                   (cia406.CYCLIC_TIMER, self.cyclic_period_ms, 'cyclic timer 0x6200'))

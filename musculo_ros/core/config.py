@@ -172,6 +172,9 @@ ENCODER_PARAMETERS = (
               0.0, 10000.0),
     ParamSpec('encoder.timeout', 0.5, 's',
               'no frame for this long is an ERROR, and no joint state goes out', 0.001, 60.0),
+    ParamSpec('encoder.sdo_timeout', 1.0, 's',
+              'longest wait for each SDO answer of the encoder, at start-up; a request left '
+              'unanswered is sent once more (raise it behind a slow adapter)', 0.01, 10.0),
     ParamSpec('encoder.heartbeat_ms', 100, 'ms',
               'heartbeat period (0x1017) the driver writes at start-up, and that of '
               "sim_rig's simulated encoder (0: leave it, none)", 0, 65535),

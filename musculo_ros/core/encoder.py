@@ -6,8 +6,7 @@ From encoder counts to a joint state, and what the driver watches: no ROS, no CA
 counter's wrap value); :class:`VelocityEstimator` differentiates the angle
 over the frames' receive times through a first-order low-pass filter;
 :class:`FrameWatch` keeps the counts, rates and ages that
-``/diagnostics`` reports and decides the driver's :class:`LinkState`;
-:class:`Backoff` spaces the attempts to reopen a bus that went away.
+``/diagnostics`` reports and decides the driver's :class:`LinkState`.
 """
 
 from dataclasses import dataclass
@@ -198,21 +197,3 @@ class FrameWatch:
     def rate(self, now):
         """Return the frame rate of the last window in Hz, 0 once the frames stopped."""
         return 0.0 if self.age(now) > max(self.timeout, RATE_WINDOW) else self.frame_rate
-
-
-class Backoff:
-    """Delays between attempts to reopen a bus: doubling from ``initial`` up to ``maximum``."""
-
-    def __init__(self, initial=0.1, maximum=5.0):
-        self.initial = initial
-        self.maximum = maximum
-        self.reset()
-
-    def reset(self):
-        self._next = self.initial
-
-    def next_delay(self):
-        """Return the delay (s) before the next attempt, and lengthen the one after."""
-        delay = self._next
-        self._next = min(self._next * 2.0, self.maximum)
-        return delay

@@ -8,7 +8,8 @@ opens the bus (``can.*``) and checks and starts the encoder
 (``encoder.protocol``: a CiA 406 CANopen encoder, or a DBC-described
 frame); ``activate`` starts publishing ``/joint_states``; ``deactivate``
 and ``cleanup`` undo them. With ``autostart`` (the default) it goes to
-active by itself, so that ``ros2 run`` alone works.
+active by itself, so that ``ros2 run`` alone works, and a configure that
+fails (no bus yet) is tried again with back-off (:class:`Backoff`).
 
 Each position frame becomes one JointState: position (rad, unwrapped
 and scaled by ``encoder.*``), velocity from the differences over the
@@ -38,13 +39,13 @@ import sys
 import threading
 import time
 
-from musculo_ros.can.bus import bus_options, BusReader, open_bus
+from musculo_ros.can.bus import Backoff, bus_options, BusReader, open_bus
 from musculo_ros.can.cia406 import MalformedFrame
 from musculo_ros.can.protocols import (BusFailed, Emergency, make_protocol, Position, Rebooted,
                                        StartFailed)
 from musculo_ros.core.config import ENCODER_DRIVER_PARAMETERS
-from musculo_ros.core.encoder import (Backoff, EncoderScaling, FrameWatch, LinkState,
-                                      Unwrapper, VelocityEstimator)
+from musculo_ros.core.encoder import (EncoderScaling, FrameWatch, LinkState, Unwrapper,
+                                      VelocityEstimator)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.nodes import topics
