@@ -7,6 +7,12 @@ import numpy as np
 import pytest
 
 
+# How close an end state of integrate_many comes to the reference below over 5 to 10 s
+# at rtol 1e-7 or tighter: its global error, most of it from the kinks of the penalty.
+THETA_ACCURACY = 1e-5  # rad
+OMEGA_ACCURACY = 1e-4  # rad/s
+
+
 def _reference(config, tensions, theta0, omega0, t_end):
     """Return end states by PenalisedRig: DOP853 at rtol 1e-10, restarted at every crossing."""
     ends = []
@@ -19,7 +25,7 @@ def _reference(config, tensions, theta0, omega0, t_end):
 
 @pytest.mark.parametrize('engine', list(Engine))
 @pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_sim_unstable'])
-def test_end_states_match_the_reference_within_1e_5_rad(paper_config, case, engine):
+def test_end_states_match_the_reference_within_the_accuracy(paper_config, case, engine):
     config = paper_config(case)
     analysis = analyse(config, with_stable_set=False)
     rng = np.random.default_rng(7)
@@ -29,8 +35,8 @@ def test_end_states_match_the_reference_within_1e_5_rad(paper_config, case, engi
     result = integrate_many(config.geometry, dynamics, analysis.tensions, theta0, omega0, 10.0,
                             engine=engine)
     reference = _reference(config, analysis.tensions, theta0, omega0, 10.0)
-    assert np.abs(result.theta - reference[:, 0]).max() < 1e-5
-    assert np.abs(result.omega - reference[:, 1]).max() < 1e-4
+    assert np.abs(result.theta - reference[:, 0]).max() < THETA_ACCURACY
+    assert np.abs(result.omega - reference[:, 1]).max() < OMEGA_ACCURACY
     if case == 'paper_sim_unstable':
         # Some of them ran into a joint limit: the stiff contact is in the test.
         assert np.any(np.abs(reference[:, 0] - dynamics.theta_min) < 0.01)
@@ -43,6 +49,8 @@ def test_a_trajectory_does_not_depend_on_its_batch(paper_config):
                            5.0)
     together = integrate_many(config.geometry, config.dynamics, analysis.tensions,
                               [-0.01, 0.3, 0.7], [-4.0, 1.0, 3.0], 5.0)
+    # The same NumPy code on the same values, element by element: the same bits (each
+    # trajectory keeps its own step size; a shared one would move them by ~rtol).
     assert together.theta[1] == alone.theta[0] and together.omega[1] == alone.omega[0]
     assert together.steps[1] == alone.steps[0]
 
@@ -50,11 +58,22 @@ def test_a_trajectory_does_not_depend_on_its_batch(paper_config):
 def test_the_cost_is_counted_and_stiff_contact_costs_more(paper_config):
     config = paper_config('paper_sim_unstable')
     analysis = analyse(config, with_stable_set=False)
-    # 0.25 rad: slides off the unstable theta_d into the upper limit and rests there.
-    result = integrate_many(config.geometry, config.dynamics, analysis.tensions,
-                            [0.2617, 0.25], [0.0, 0.0], 2.0)
+    # From 0.6 rad the link coasts, at 1 rad/s, to short of theta_max; at 3 rad/s it
+    # hits the limit and comes to rest in the penalty, whose stiffness 1/epsilon
+    # holds the explicit method to small steps.
+    theta0, omega0 = [0.6, 0.6], [1.0, 3.0]
+    result = integrate_many(config.geometry, config.dynamics, analysis.tensions, theta0,
+                            omega0, 2.0)
     assert np.all(result.evaluations == 6 * (result.steps + result.rejected) + 1)
     assert np.all(result.steps > 0)
+    crossings = []
+    for theta, omega in zip(theta0, omega0):
+        rig = PenalisedRig(config.geometry, config.dynamics, theta, omega)
+        rig.set_tensions(analysis.tensions)
+        rig.advance(2.0)
+        crossings.append(len(rig.crossings))
+    assert crossings[0] == 0 and crossings[1] > 0  # clear of the limit, and into it
+    assert result.evaluations[1] > 4 * result.evaluations[0]
 
 
 def test_omega0_may_be_one_value_for_all(paper_config):
@@ -65,23 +84,46 @@ def test_omega0_may_be_one_value_for_all(paper_config):
     assert result.theta.shape == (2,) and np.all(np.isfinite(result.omega))
 
 
+# How far the compiled engine's step counts may stray from the NumPy engine's. The two
+# run the same method and step control, but not the same bits: NumPy may take its sine
+# and cosine from a SIMD library (SVML on AVX-512, a few ULP off), numba takes the C
+# library's, and a compiler may contract multiply-adds. Where an error estimate lies
+# within rounding of 1, one engine accepts the step the other rejects; each such flip
+# costs a few steps, and flips recur in stiff contact, where the controller holds the
+# step size at the stability limit. Seen: 2 accepted steps in 1857 (an Intel Xeon with
+# AVX-512); 17 rejected in 2308 tried (NUMBA_DISABLE_JIT=1); 13 accepted in 318, and
+# rejected 4 % of those tried, with NumPy's sine and cosine moved by up to 4 ULP.
+STEP_SLACK = (0.05, 2)  # relative to the NumPy engine's accepted steps, and absolute
+REJECTION_SLACK = (0.05, 2)  # relative to the NumPy engine's tried steps, and absolute
+
+
 @pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_sim_unstable'])
 def test_the_compiled_engine_takes_the_numpy_engines_steps(paper_config, case):
-    # The same method and step control, the same order of operations: the same
-    # step counts, and end states equal to rounding (here: to the bit).
+    # The same method and step control: step counts within the slack above.
     config = paper_config(case)
     analysis = analyse(config, with_stable_set=False)
     rng = np.random.default_rng(3)
     theta0 = rng.uniform(config.dynamics.theta_min, config.dynamics.theta_max, 60)
     omega0 = rng.uniform(-6.0, 6.0, 60)
+    rtol, atol = 1e-7, 1e-9
     compiled, vectorised = (integrate_many(config.geometry, config.dynamics,
-                                           analysis.tensions, theta0, omega0, 5.0, rtol=1e-7,
-                                           atol=1e-9, engine=engine)
+                                           analysis.tensions, theta0, omega0, 5.0, rtol=rtol,
+                                           atol=atol, engine=engine)
                             for engine in (Engine.COMPILED, Engine.NUMPY))
-    assert np.array_equal(compiled.steps, vectorised.steps)
-    assert np.array_equal(compiled.rejected, vectorised.rejected)
-    assert np.allclose(compiled.theta, vectorised.theta, rtol=0.0, atol=1e-12)
-    assert np.allclose(compiled.omega, vectorised.omega, rtol=0.0, atol=1e-11)
+    relative, absolute = STEP_SLACK
+    assert np.all(np.abs(compiled.steps - vectorised.steps)
+                  <= relative * vectorised.steps + absolute)
+    relative, absolute = REJECTION_SLACK
+    assert np.all(np.abs(compiled.rejected - vectorised.rejected)
+                  <= relative * (vectorised.steps + vectorised.rejected) + absolute)
+    # Each engine lies within THETA_ACCURACY and OMEGA_ACCURACY of the reference at
+    # these tolerances too, so the two within those of each other. Not the same bits:
+    # where they part, in stiff contact, the error control bounds each step's error,
+    # not its sign, and at the stability limit the errors are not damped.
+    assert np.abs(compiled.theta - vectorised.theta).max() < THETA_ACCURACY
+    assert np.abs(compiled.omega - vectorised.omega).max() < OMEGA_ACCURACY
+    if case == 'paper_sim_unstable':
+        assert vectorised.steps.max() > 1000  # some came to rest in the stiff contact
 
 
 def test_the_compiled_engine_also_gives_up_on_a_trajectory_that_stalls(paper_config):

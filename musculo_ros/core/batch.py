@@ -25,11 +25,21 @@ on :attr:`Engine.COMPILED`: the same method, step control and order of
 operations, compiled by numba, one trajectory after another on every
 core (``prange``), each step calling the simulator's
 :func:`musculo_ros.core.dynamics.peq_derivative` compiled (the model's
-``acceleration`` for one state, to the bit). It gives the NumPy engine's
-results (a test compares them) three to four times faster on two cores,
-after a compilation of some seconds in each process: not worth it for a
-small batch, and never paid by a node (nothing imports numba until a
-large batch asks for it). Without numba every batch runs on NumPy.
+``acceleration`` for one state, written with :mod:`math`). It is faster
+on a large batch (the figures are in the performance page, from
+``bench/results.json``), after a compilation of some seconds in each
+process: not worth it for a small batch, and never paid by a node
+(nothing imports numba until a large batch asks for it). Without numba
+every batch runs on NumPy.
+
+What the two engines share is the method, not the bits: NumPy may take
+its sine and cosine from a SIMD library (SVML on AVX-512, a few ULP from
+the C library's that numba calls), and a compiler may contract a
+multiply and an add into one FMA. Where a step's error estimate lies
+within rounding of 1, one engine accepts the step the other rejects, so
+their step counts differ by a few per cent at most (most in stiff
+contact) and their end states by no more than their errors against a
+reference; a test checks both bounds, and no test asks for the same bits.
 """
 
 from dataclasses import dataclass
@@ -82,8 +92,9 @@ class Engine(enum.Enum):
     COMPILED = 'compiled'  # numba, one trajectory at a time on every core
 
 
-# Trajectories from which a batch runs compiled by default: a compilation of
-# about 3 s (5 s on a loaded machine) against some 0.3 ms saved a trajectory.
+# Trajectories from which a batch runs compiled by default: where the compilation
+# (seconds, once a process) costs less than the compiled engine saves on the batch;
+# bench/bench_batch.py measures both.
 COMPILED_FROM = 10000
 
 
@@ -177,7 +188,9 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
 
 # --- the compiled engine -------------------------------------------------------------
 # Written out stage by stage, each sum in the order of the NumPy engine's, so that the
-# two give the same bits; compiled on first use (see _compiled).
+# two differ only by rounding (see the module docstring); compiled on first use (see
+# _compiled). No cache=True: numba compiles in each process for the CPU it runs on
+# (or NUMBA_CPU_NAME), so no cache can hand one CPU's machine code to another.
 
 _A21, = _A[1]
 _A31, _A32 = _A[2]
