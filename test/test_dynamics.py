@@ -87,6 +87,9 @@ def _jittered_times(t_end, rate, seed):
     return times[times < t_end]
 
 
+# Rounding-level agreement of a closed form computed two ways, relative to the size of
+# what it sums: some 4500 ULP, room for a dozen operations and a sine a few ULP off.
+ROUNDING = 1e-12
 # How far the cached step responses reach (s).
 STEP_HORIZON = 20.0
 
@@ -194,7 +197,7 @@ def test_a_deadline_stops_the_integration_of_a_stiff_rig_and_it_goes_on_later(pa
 @pytest.mark.parametrize('case', PAPER_CASES)
 def test_the_scalar_right_hand_side_is_the_models_acceleration(paper_config, case):
     # The integrator's plain-float eq:peq against the vectorised one, on states
-    # inside the joint range and beyond both limits, under random tensions.
+    # inside the joint range and beyond both limits, under random tensions: to rounding.
     config = paper_config(case)
     dyn = config.dynamics
     rng = np.random.default_rng(5)
@@ -206,40 +209,51 @@ def test_the_scalar_right_hand_side_is_the_models_acceleration(paper_config, cas
     ours = np.array([rhs(th, om) for th, om in zip(theta.tolist(), omega.tolist())])
     slopes = np.array([model.potential_slope(th, tuple(tensions.tolist()))
                        for th in theta.tolist()])
-    assert np.array_equal(ours[:, 0], omega)
+    assert np.array_equal(ours[:, 0], omega)  # theta' is omega itself, passed through
     expected = acceleration(config.geometry, dyn, tensions, theta, omega)
     expected_slopes = potential_slope(config.geometry, theta, tensions)
-    phases = (theta[:, None] / 2.0 + config.geometry.alphas()).ravel().tolist()
-    if all(math.sin(x) == s and math.cos(x) == c
-           for x, s, c in zip(phases, np.sin(phases), np.cos(phases))):
-        # The same operations in the same order: the same bits.
-        assert np.array_equal(ours[:, 1], expected)
-        assert np.array_equal(slopes, expected_slopes)
-    else:  # a NumPy whose sine differs from the C library's in the last bit
-        assert np.allclose(ours[:, 1], expected, rtol=1e-13, atol=1e-10)
-        assert np.allclose(slopes, expected_slopes, rtol=1e-13, atol=1e-14)
+    # One closed form computed two ways (math on floats, NumPy on arrays, whose sine may
+    # be a SIMD library's a few ULP off): equal to rounding, relative to the size of the
+    # terms summed, since near an equilibrium they cancel. A wrong term would be off by
+    # its own size.
+    terms = np.sum(np.abs(config.geometry.segment_length_slopes(theta))
+                   * np.repeat(np.abs(tensions), 2), axis=-1)
+    penalty = np.abs(penalty_torque(dyn, theta))
+    assert np.all(np.abs(slopes - expected_slopes) <= ROUNDING * terms)
+    assert np.all(np.abs(ours[:, 1] - expected)
+                  <= ROUNDING * (dyn.viscosity * np.abs(omega) + terms + penalty) / dyn.inertia)
     assert np.any(theta > dyn.theta_max) and np.any(theta < dyn.theta_min)
 
 
 def test_the_stepper_takes_scipys_dop853_steps(paper_config):
     # The plain-float DOP853 is scipy's method: on a smooth stretch (no limit
-    # reached) as many steps of about the same sizes, to the same states. Not
-    # to the bit: near rest the error estimate is a sum of cancelling terms,
-    # whose rounding moves a step size by a few per cent either way.
+    # reached) about as many steps of about the same sizes, to the same states. Not
+    # to the bit: near rest the error estimate is a sum of cancelling terms, whose
+    # rounding (scipy's norm may use FMA, this one does not) moves a step size by a
+    # few per cent either way, and could move the count by a step.
     config = paper_config('paper_rig_stable')
     forces = internal_force(config.geometry, config.theta_d, 7.84)
     rhs = ScalarModel(config.geometry, config.dynamics).derivative(forces)
     ours = dynamics._Dop853(rhs, 0.0, config.theta0, config.omega0, 1e-10, 1e-12)
     theirs = DOP853(lambda _t, y: np.array(rhs(y[0], y[1])), 0.0,
                     np.array([config.theta0, config.omega0]), math.inf, rtol=1e-10, atol=1e-12)
-    our_steps, their_steps = [], []
+    our_starts, our_steps, their_starts, their_steps = [], [], [], []
     while ours.t < 5.0:
         ours.step()
+        our_starts.append(ours.t_old)
         our_steps.append(ours.t - ours.t_old)
     while theirs.t < 5.0:
         theirs.step()
+        their_starts.append(theirs.t_old)
         their_steps.append(theirs.step_size)
-    assert len(our_steps) == len(their_steps) > 50
-    assert np.allclose(our_steps, their_steps, rtol=0.05, atol=0.0)
-    assert our_steps[0] == pytest.approx(their_steps[0], rel=1e-12)  # the same first step
+    assert len(our_steps) > 50 and abs(len(our_steps) - len(their_steps)) <= 2
+    # Each of our steps against scipy's step under its midpoint, so that a step more
+    # on one side does not shift the comparison.
+    middles = np.array(our_starts) + np.array(our_steps) / 2.0
+    under = np.searchsorted(their_starts, middles, side='right') - 1
+    assert np.allclose(our_steps, np.array(their_steps)[under], rtol=0.05, atol=0.0)
+    # The same first step, by one formula computed two ways: to rounding (its
+    # inputs are norms of a few terms; the root of order 8 shrinks their error).
+    assert our_steps[0] == pytest.approx(their_steps[0], rel=ROUNDING)
+    # Both at rtol 1e-10 and atol 1e-12: as close as their errors, well inside 1e-10.
     assert ours.dense()(5.0) == pytest.approx(tuple(theirs.dense_output()(5.0)), abs=1e-10)

@@ -16,14 +16,14 @@ each step: a graze of under about 1e-7 rad can go unseen, costing ~1e-8 rad).
 Why the stepper is written here in plain Python floats rather than taken
 from scipy: the simulator asks for one state a millisecond, and scipy's
 ``DOP853`` (NumPy arrays of two elements, a dense-output object per query)
-spent about 60 us of interpreter and NumPy overhead on each, at rest as
-much as moving. The same method on floats with :mod:`math` costs a few
-microseconds a query and 0.1-0.2 ms a step, with nothing to compile at
-start-up (a JIT such as numba would add seconds to every node start on a
-loaded machine, for a gain the node does not need). The tableau is
-scipy's own (:mod:`scipy.integrate._ivp.dop853_coefficients`, Hairer's
-DOP853), and so are the error norm, step-size control and first-step
-choice; the right-hand side is :func:`peq_derivative`, the model's
+spends most of each query on interpreter and NumPy overhead, at rest as
+much as moving. The same method on floats with :mod:`math` costs a small
+fraction of that a query, with nothing to compile at start-up (a JIT such
+as numba would add seconds to every node start on a loaded machine, for a
+gain the node does not need). The tableau is scipy's own
+(:mod:`scipy.integrate._ivp.dop853_coefficients`, Hairer's DOP853), and
+so are the error norm, step-size control and first-step choice; the
+right-hand side is :func:`peq_derivative`, the model's
 :func:`acceleration` for one state, tested against it (and compiled by
 :mod:`musculo_ros.core.batch` for large batches).
 """
@@ -63,9 +63,10 @@ def peq_derivative(theta, omega, constants):
     :mod:`math` on floats so that it runs as it is in the interpreter (the
     simulator's integrator) and compiled by numba (the batch integrator):
     the same operations in the same order as the vectorised model, so the
-    two agree to the last bit where NumPy's and the C library's sine do (a
-    test checks it). ``constants`` is :attr:`ScalarModel.constants` for
-    one geometry, dynamics and tensions.
+    two agree to rounding (a test checks it), though not always to the bit:
+    NumPy may take its sine from a SIMD library a few ULP off the C
+    library's, and a compiler may fuse a multiply and an add. ``constants``
+    is :attr:`ScalarModel.constants` for one geometry, dynamics and tensions.
     """
     (a0, a1, a2, a3, b0, b1, b2, b3, p0, p1, p2, p3, f1, f2, mu, inertia, eps, theta_min,
      theta_max) = constants

@@ -455,7 +455,8 @@ def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
     ``tensions`` defaults to the commanded v(theta_d); pass the tensions
     actually applied to analyse those instead (the monitor does).
     ``with_stable_set`` adds the exact stable theta_d set over the joint
-    range and the share of it that the theorem covers (a few ms more).
+    range and the share of it that the theorem covers (more work: a pass
+    over the whole range).
     """
     geometry, dynamics = config.geometry, config.dynamics
     theta_d = config.theta_d if theta_d is None else float(theta_d)

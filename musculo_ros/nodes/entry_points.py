@@ -2,8 +2,8 @@
 The console scripts that ``ros2 run musculo_ros <exe>`` starts.
 
 Each installs the stop handlers of :mod:`musculo_ros.nodes.shutdown`
-first and only then imports its node or tool (rclpy, numpy and scipy take
-a few hundred milliseconds to load), so that a signal at any moment after
+first and only then imports its node or tool (rclpy, numpy and scipy are
+slow to load), so that a signal at any moment after
 the interpreter starts is a clean stop: exit status 0 for a node, 128 +
 the signal for a tool, and no traceback. The modules keep their own
 ``main``.

@@ -95,8 +95,8 @@ class SimRig(Node):
             period = max(1.0 / (values['rate'] * self._rtf), MIN_TICK)
             waking = ''
         else:
-            # Bursts: what a wake-up costs (some 0.4 ms of rclpy) is paid once for many
-            # samples; the stamps stay on the grid whenever they go out.
+            # Bursts: what a wake-up costs (rclpy's executor and timer) is paid once
+            # for many samples; the stamps stay on the grid whenever they go out.
             burst, period = wake_plan(values['rate'], self._rtf, values['wake_rate'])
             waking = (f', {1.0 / period:g} wake-ups a wall second of {burst} joint state'
                       + ('s' if burst > 1 else ''))

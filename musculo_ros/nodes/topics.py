@@ -137,9 +137,9 @@ class JointStateRefill:
     One joint's JointState, refilled in place for each sample and published at once.
 
     :meth:`fill` returns the message :func:`joint_state_message` would
-    build, in about a sixth of the time (a new message costs some 15 us
-    of field checks, a refill 2 us): for a publisher of a thousand
-    samples a second. Publishing copies the message, so the next fill
+    build, in a fraction of the time (a new message runs every field's
+    checks, a refill sets the stamp and the values): for a publisher of
+    a thousand samples a second. Publishing copies the message, so the next fill
     may reuse it; do not keep what :meth:`fill` returned.
     """
 

@@ -42,7 +42,7 @@ _SYMBOLS = {'L0': 'L_0', 'l1': r'\ell_1', 'l2': r'\ell_2'}
 # Column width of a two-column paper, in inches, and the resolution of the PNG.
 FIGURE_SIZE = (3.5, 3.9)
 FIGURE_DPI = 300
-# The map keeps about a dozen N x M arrays: 2000 x 2000 took 8 s and 0.8 GB with the figure.
+# The map keeps about a dozen N x M arrays: 2000 x 2000 took 0.8 GB with the figure.
 MAX_GRID = 2000
 
 
