@@ -23,7 +23,11 @@ def test_the_penalised_solutions_converge_as_epsilon_shrinks(paper_config):
 
 def test_the_wall_turns_elastic_and_viscosity_leaves_the_contact(paper_config):
     # Contact lasts ~ pi sqrt(epsilon I): the viscosity has ever less time to act in it,
-    # and the restitution goes to 1 as exp(-mu pi sqrt(epsilon / I) / 2).
+    # and the restitution goes to 1 as exp(-mu pi sqrt(epsilon / I) / 2), the linear
+    # spring-damper's. The loss 1 - e shrinks as sqrt(epsilon) (0.024 at 1e-4); the
+    # prediction leaves out the muscles' torque during contact, which moves e by
+    # O(epsilon): a tenth of the loss or less from epsilon = 1e-3 on, and ten times
+    # less a decade further.
     config = paper_config('paper_sim_unstable')
     analysis = analyse(config, with_stable_set=False)
     runs = epsilon_study(config, analysis.tensions, epsilons=(1e-2, 1e-3, 1e-4), t_end=10.0,
@@ -31,8 +35,11 @@ def test_the_wall_turns_elastic_and_viscosity_leaves_the_contact(paper_config):
     restitutions = [run.restitution for run in runs]
     assert restitutions[0] < restitutions[1] < restitutions[2] < 1.0
     dynamics = config.dynamics
+    misses = []
     for run in runs[1:]:
         expected = math.exp(-dynamics.viscosity * math.pi
                             * math.sqrt(run.epsilon / dynamics.inertia) / 2.0)
-        assert abs(run.restitution - expected) < 0.02
+        misses.append(abs(run.restitution - expected))
+        assert misses[-1] < 0.1 * (1.0 - expected)  # the loss, predicted to 10 %
+    assert misses[1] < 0.3 * misses[0]  # faster than the loss itself (sqrt(10) a decade)
     assert runs[0].contacts < runs[2].contacts  # more bounces before it comes to rest
