@@ -9,8 +9,9 @@ import sys
 from conftest import REPO
 import matplotlib
 import matplotlib.image
+import matplotlib.text
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.model import commanded_tensions
+from musculo_ros.core.model import commanded_tensions, potential, potential_slope
 from musculo_ros.core.stability import equilibria, resolve_theta0, theorem_interval
 from musculo_ros.tools import figures
 import numpy as np
@@ -43,11 +44,104 @@ def _case(paper_config, name):
     return config, tensions
 
 
-def test_the_stated_sizes_are_a_column_at_300_dpi():
-    assert figures.DPI == 300
-    assert figures.PLOT_SIZE_PX == (1050, 900)
-    assert figures.RIG_SIZE_PX == (1050, 1050)
-    assert figures.FONT_SIZE_PT >= 8
+def png_dpi(path):
+    """Return (x, y) in dots per inch from the pHYs chunk (metres unit)."""
+    with open(path, 'rb') as stream:
+        data = stream.read()
+    at = 8
+    while at < len(data):
+        length, kind = struct.unpack('>I4s', data[at:at + 8])
+        if kind == b'pHYs':
+            x, y, unit = struct.unpack('>IIB', data[at + 8:at + 17])
+            assert unit == 1, 'pHYs not in pixels per metre'
+            return x * 0.0254, y * 0.0254
+        at += 12 + length
+    raise AssertionError(f'{path} has no pHYs chunk')
+
+
+def _drawn(monkeypatch):
+    """Return a list that gets every Figure the figures module saves."""
+    figures_saved = []
+    save = figures._save
+
+    def keep(figure, path):
+        figures_saved.append(figure)
+        return save(figure, path)
+    monkeypatch.setattr(figures, '_save', keep)
+    return figures_saved
+
+
+def test_the_files_are_a_column_wide_at_300_dpi_with_8_pt_text(paper_config, tmp_path,
+                                                               monkeypatch):
+    drawn = _drawn(monkeypatch)
+    config = paper_config('paper_rig_unstable')
+    t = np.linspace(0.0, 1.0, 11)
+    paths = [figures.rig_figure(tmp_path / 'r.png', config.geometry, config.theta_d,
+                                config.theta0, title='rig'),
+             figures.motion_figure(tmp_path / 'm.png', t, 0.2 + 0.01 * t, 0.2, 0.0, 1.0)]
+    for path, height_in in zip(paths, (3.5, 3.0)):
+        dpi = png_dpi(path)
+        assert dpi == pytest.approx((300.0, 300.0), abs=0.01)
+        width, height = png_size(path)
+        assert (width / dpi[0], height / dpi[1]) == pytest.approx((3.5, height_in),
+                                                                  abs=1 / 300)
+    for figure in drawn:
+        texts = [text for text in figure.findobj(matplotlib.text.Text) if text.get_text()]
+        assert texts and min(text.get_fontsize() for text in texts) >= 8.0
+
+
+def test_the_drawn_potential_is_the_models(paper_config, tmp_path, monkeypatch):
+    drawn = _drawn(monkeypatch)
+    config, tensions = _case(paper_config, 'paper_rig_unstable')
+    dynamics = config.dynamics
+    found = equilibria(config.geometry, tensions, dynamics.theta_min, dynamics.theta_max,
+                       dynamics.penalty_epsilon)
+    figures.potential_figure(tmp_path / 'p.png', config.geometry, tensions, config.theta_d,
+                             dynamics.theta_min, dynamics.theta_max, found, None)
+    lines = drawn[0].axes[0].get_lines()
+    curve, = (line for line in lines if line.get_label() == r'$P(\theta)$')
+    theta = np.asarray(curve.get_xdata())
+    assert theta[0] < dynamics.theta_min and theta[-1] > dynamics.theta_max  # the margin
+    millijoules = 1e3 * potential(config.geometry, theta, config.theta_d, tensions)
+    np.testing.assert_allclose(curve.get_ydata(), millijoules, rtol=0.0,
+                               atol=1e-12 * np.abs(millijoules).max())
+    target, = (line for line in lines if line.get_label() == r'$\theta_d$')
+    assert np.all(np.asarray(target.get_xdata()) == config.theta_d)
+    # A marker on every equilibrium, on the curve, and the model's equilibria there.
+    markers = [line for line in lines if line.get_linestyle() == 'None']
+    assert len(markers) == len(found) == 3
+    for marker, equilibrium in zip(markers, found):
+        (x,), (y,) = marker.get_xdata(), marker.get_ydata()
+        assert x == equilibrium.theta
+        assert y == pytest.approx(np.interp(x, theta, millijoules),
+                                  abs=1e-3 * np.ptp(millijoules))
+    interior = [e.theta for e in found if e.kind == 'interior']
+    assert np.all(np.abs(potential_slope(config.geometry, interior, tensions)) < 1e-9)
+
+
+def test_the_drawn_rig_is_the_models_at_theta_d_and_theta0(paper_config, tmp_path,
+                                                           monkeypatch):
+    drawn = _drawn(monkeypatch)
+    config = paper_config('paper_rig_unstable')
+    geometry = config.geometry
+    figures.rig_figure(tmp_path / 'r.png', geometry, config.theta_d, config.theta0,
+                       link_length=0.11)
+    lines = drawn[0].axes[0].get_lines()
+    for alpha, theta in ((1.0, config.theta_d), (0.3, config.theta0)):
+        expected = 1e3 * geometry.segment_lengths(theta)  # mm, in model.SEGMENTS order
+        for muscle in (1, 2):
+            path, = (line for line in lines if line.get_label() == f'muscle {muscle}'
+                     and line.get_alpha() == alpha)
+            points = np.column_stack([path.get_xdata(), path.get_ydata()])
+            drawn_lengths = np.hypot(*np.diff(points, axis=0).T)
+            np.testing.assert_allclose(drawn_lengths, expected[2 * muscle - 2:2 * muscle],
+                                       rtol=0.0, atol=1e-9)  # mm: 1e-12 m
+        link = [line for line in lines if line.get_linewidth() == 2.2
+                and line.get_alpha() == alpha and len(line.get_xdata()) == 2]
+        (x0, x1), (y0, y1) = link[0].get_xdata(), link[0].get_ydata()
+        assert (x0, y0) == (0.0, 0.0)
+        assert math.atan2(y1, x1) == pytest.approx(theta, abs=1e-12)
+        assert math.hypot(x1, y1) == pytest.approx(110.0, rel=1e-12)
 
 
 @pytest.mark.parametrize('name', ['paper_rig_unstable'])  # all three kinds of equilibria
