@@ -77,8 +77,12 @@ def test_every_region_agrees_with_the_one_case_analysis(paper_config, case, para
         assert result.theorem[row, column] == check_theorem(
             cell.geometry, theta_d, config.analysis_theta0).holds
         assert result.positive[row, column] == analysis.tensions_positive
-        assert result.stiffness[row, column] == pytest.approx(analysis.stiffness, rel=1e-12,
-                                                              abs=1e-15)
+        # The grid's P'' against the one case's: one closed form on an array and on a
+        # scalar, equal to rounding relative to the size of its terms (they cancel
+        # where the stiffness changes sign).
+        terms = np.sum(np.abs(cell.geometry.segment_length_derivatives(theta_d)[2])
+                       * np.repeat(np.abs(analysis.tensions), 2))
+        assert abs(result.stiffness[row, column] - analysis.stiffness) <= 1e-12 * terms
         assert result.exact[row, column] == (analysis.tensions_positive
                                              and analysis.stiffness > 0.0)
         try:

@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 
 THETA = np.linspace(-math.pi / 4, math.pi, 2001)
+# Rounding-level agreement, relative to the size of what is summed: room for a few
+# operations and a sine a few ULP off (NumPy's may be a SIMD library's).
+ROUNDING = 1e-12
 
 
 def explicit_segment_lengths(g, theta):
@@ -38,8 +41,8 @@ def test_segment_lengths_match_the_papers_formulas(paper_config, case):
     ours = geometry.segment_lengths(THETA)
     assert np.max(np.abs(ours - explicit_segment_lengths(geometry, THETA))) < 1e-12
     assert np.max(np.abs(ours - fdef_first_form(geometry, THETA))) < 1e-12
-    assert np.allclose(geometry.muscle_lengths(THETA)[:, 0], ours[:, 0] + ours[:, 1],
-                       rtol=0, atol=1e-15)
+    # The same segment lengths summed: the same code on the same angles, the same bits.
+    assert np.array_equal(geometry.muscle_lengths(THETA)[:, 0], ours[:, 0] + ours[:, 1])
 
 
 @pytest.mark.parametrize('case', PAPER_CASES)
@@ -80,8 +83,11 @@ def test_experiment_stable_case_tension_matches_table(paper_config):
 def test_internal_force_is_balanced_at_the_target(paper_config, case):
     config = paper_config(case)
     forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    assert potential_slope(config.geometry, config.theta_d, forces) == pytest.approx(0, abs=1e-14)
-    assert joint_torque(config.geometry, config.theta_d, forces) == pytest.approx(0, abs=1e-14)
+    # Zero to rounding: J1 F1 and J2 F2 cancel, so relative to their size.
+    balance = ROUNDING * np.sum(np.abs(config.geometry.moment_arms(config.theta_d) * forces))
+    assert potential_slope(config.geometry, config.theta_d, forces) == pytest.approx(
+        0, abs=balance)
+    assert joint_torque(config.geometry, config.theta_d, forces) == pytest.approx(0, abs=balance)
     assert potential(config.geometry, config.theta_d, config.theta_d, forces) == 0.0
 
 

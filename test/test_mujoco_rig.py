@@ -44,8 +44,13 @@ def test_tendon_lengths_and_moments_are_the_models(paper_config, case):
         moment = _tendon_moments(model, data)
         # Along the constraint phi = theta / 2: dq/dtheta = dq/dtheta|phi + dq/dphi / 2.
         arms.append(moment[:, 1] + moment[:, 0] / 2.0)
-    assert np.allclose(lengths, config.geometry.muscle_lengths(theta), rtol=0, atol=1e-15)
-    assert np.allclose(arms, config.geometry.moment_arms(theta), rtol=0, atol=1e-15)
+    # MuJoCo's tendon geometry (site positions, in C) and the model's closed form
+    # (NumPy, whose sine may be a SIMD library's): equal to rounding, relative to size.
+    expected_lengths = config.geometry.muscle_lengths(theta)
+    expected_arms = config.geometry.moment_arms(theta)
+    assert np.allclose(lengths, expected_lengths, rtol=0,
+                       atol=1e-12 * np.abs(expected_lengths).max())
+    assert np.allclose(arms, expected_arms, rtol=0, atol=1e-12 * np.abs(expected_arms).max())
 
 
 def test_the_inertia_along_the_constraint_is_the_papers(paper_config):

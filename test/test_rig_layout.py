@@ -11,6 +11,10 @@ import numpy as np
 import pytest
 
 LENGTH_TOLERANCE = 1e-12  # m
+# Rounding-level agreement of one quantity computed two ways, relative to its size:
+# room for a few operations on sines and cosines a few ULP off (NumPy's may be a SIMD
+# library's); anything but rounding would be off by far more.
+ROUNDING = 1e-12
 
 
 def _angle_of(vector):
@@ -54,14 +58,16 @@ def test_the_link_turns_by_theta_and_the_virtual_links_by_half(paper_config):
     theta = np.linspace(-1.0, 1.5, 11)
     layout = rig_layout(geometry, theta)
     straight = rig_layout(geometry, 0.0)
-    np.testing.assert_allclose(_angle_of(layout.link_direction), theta, atol=1e-15)
+    np.testing.assert_allclose(_angle_of(layout.link_direction), theta, rtol=0.0,
+                               atol=ROUNDING)
     turn = _angle_of(layout.virtual_link_direction) - _angle_of(straight.virtual_link_direction)
-    np.testing.assert_allclose(turn, theta / 2.0, atol=1e-15)
+    np.testing.assert_allclose(turn, theta / 2.0, rtol=0.0, atol=ROUNDING)
     # Both virtual links on one line through the joint, at their lengths.
     p12, p22 = layout.virtual_link_ends()[:, 0], layout.virtual_link_ends()[:, 1]
-    np.testing.assert_allclose(np.hypot(*p12.T), geometry.l1, rtol=1e-15)
-    np.testing.assert_allclose(np.hypot(*p22.T), geometry.l2, rtol=1e-15)
-    np.testing.assert_allclose(p12[:, 0] * p22[:, 1] - p12[:, 1] * p22[:, 0], 0.0, atol=1e-18)
+    np.testing.assert_allclose(np.hypot(*p12.T), geometry.l1, rtol=ROUNDING)
+    np.testing.assert_allclose(np.hypot(*p22.T), geometry.l2, rtol=ROUNDING)
+    np.testing.assert_allclose(p12[:, 0] * p22[:, 1] - p12[:, 1] * p22[:, 0], 0.0,
+                               atol=ROUNDING * geometry.l1 * geometry.l2)
     assert np.all(np.sum(p12 * p22, axis=-1) < 0.0)
     # The link's tip, and the feet of the insertions on its axis.
     np.testing.assert_allclose(layout.link_end(0.11), 0.11 * layout.link_direction)
@@ -92,7 +98,8 @@ def test_the_link_frame_mirrors_the_base_frame_in_the_virtual_link_line(paper_co
     for muscle, (r, s) in ((1, (geometry.r1, geometry.s1)), (2, (geometry.r2, -geometry.s2))):
         base_point = np.array([-r, s])
         mirrored = 2.0 * (u @ base_point)[:, None] * u - base_point
-        np.testing.assert_allclose(mirrored, layout.muscle_path(muscle)[:, 2], atol=1e-16)
+        np.testing.assert_allclose(mirrored, layout.muscle_path(muscle)[:, 2], rtol=0.0,
+                                   atol=ROUNDING * np.hypot(r, s))
 
 
 def _lengths(low, high):
