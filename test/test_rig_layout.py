@@ -123,7 +123,9 @@ def geometries(draw):
 def test_drawn_segments_are_the_model_lengths_for_any_geometry(geometry, angles):
     theta = np.array(angles)
     expected = geometry.segment_lengths(theta)
-    # Where a segment nearly vanishes, sqrt(B + 2 A sin) loses digits to cancellation.
-    assume(np.all(expected > 1e-4))
+    # Where a segment nearly vanishes, sqrt(B + 2 A sin) loses digits to cancellation:
+    # its rounding error, some ULP of B (up to 0.5 m^2 here) over 2 q, stays below
+    # LENGTH_TOLERANCE for q above a millimetre even with a sine a few ULP off.
+    assume(np.all(expected > 1e-3))
     np.testing.assert_allclose(rig_layout(geometry, theta).segment_lengths(), expected,
                                rtol=0.0, atol=LENGTH_TOLERANCE)
