@@ -116,10 +116,10 @@ def test_the_compiled_engine_takes_the_numpy_engines_steps(paper_config, case):
     relative, absolute = REJECTION_SLACK
     assert np.all(np.abs(compiled.rejected - vectorised.rejected)
                   <= relative * (vectorised.steps + vectorised.rejected) + absolute)
-    # Each engine lies within THETA_ACCURACY and OMEGA_ACCURACY of the reference at
-    # these tolerances too, so the two within those of each other. Not the same bits:
-    # where they part, in stiff contact, the error control bounds each step's error,
-    # not its sign, and at the stability limit the errors are not damped.
+    # End states as close as the accuracy asked of either engine against the reference:
+    # at rtol 1e-7 each is some 3e-6 rad and 2e-5 rad/s from it. Where their steps part,
+    # in stiff contact, the error control bounds each step's error but not its sign,
+    # and at the stability limit the errors are not damped: not the same bits.
     assert np.abs(compiled.theta - vectorised.theta).max() < THETA_ACCURACY
     assert np.abs(compiled.omega - vectorised.omega).max() < OMEGA_ACCURACY
     if case == 'paper_sim_unstable':
