@@ -39,7 +39,7 @@ multiply and an add into one FMA. Where a step's error estimate lies
 within rounding of 1, one engine accepts the step the other rejects, so
 their step counts differ by a few per cent at most (most in stiff
 contact) and their end states by no more than their errors against a
-reference; a test checks both bounds, and no test asks for the same bits.
+reference; a test checks both bounds, and none asks the two for the same bits.
 """
 
 from dataclasses import dataclass
