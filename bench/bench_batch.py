@@ -140,11 +140,13 @@ def main(argv=None):
         'compiled_first_call_seconds': timings[Engine.COMPILED][0],
         'compiled_threads': numba.get_num_threads(),
         'compiled_numba': numba.__version__,
-        'compiled_same_bits_as_numpy': bool(
-            np.array_equal(compiled.theta, batch.theta)
-            and np.array_equal(compiled.omega, batch.omega)
-            and np.array_equal(compiled.steps, batch.steps)),
+        # Two compiled code paths agree to rounding, not to the bit (a CPU with
+        # other vector units rounds otherwise): report the compiled engine's own
+        # error against the reference, and how far it lies from the NumPy engine.
+        'compiled_max_error_rad': float(
+            np.abs(compiled.theta[sample] - reference[:, 0]).max()),
         'compiled_max_difference_rad': float(np.abs(compiled.theta - batch.theta).max()),
+        'compiled_steps_max_difference': int(np.abs(compiled.steps - batch.steps).max()),
         'scipy': scipy_rows,
         'speedup_against_best_scipy': best['grid_seconds_scaled'] / batch_seconds,
     }
@@ -153,8 +155,8 @@ def main(argv=None):
           f'{section["compiled_seconds"]:.1f} s, first call (compilation included) '
           f'{section["compiled_first_call_seconds"]:.1f} s, CPU '
           f'{section["compiled_cpu_seconds"]:.1f} s (NumPy: {section["batch_cpu_seconds"]:.1f} s)'
-          f'; same bits as NumPy: '
-          f'{section["compiled_same_bits_as_numpy"]}')
+          f'; max error {section["compiled_max_error_rad"]:.1e} rad, '
+          f'{section["compiled_max_difference_rad"]:.1e} rad from NumPy')
     print(f'batch at rtol {batch_rtol:g}: {theta.size} trajectories x {T_END:g} s in '
           f'{batch_seconds:.1f} s '
           f'(max error {batch_error:.1e} rad on {args.sample}; evaluations median '

@@ -313,8 +313,10 @@ def batch_table(section):
         f'{section["batch_max_error_rad"]:.1e} rad |',
     ]
     if 'compiled_seconds' in section:
-        same = ('the same bits as NumPy' if section['compiled_same_bits_as_numpy'] else
-                f'{section["compiled_max_difference_rad"]:.1e} rad from NumPy')
+        # Results of older benchmarks carry no error of their own for the compiled engine.
+        own = section.get('compiled_max_error_rad')
+        same = ((f'{own:.1e} rad; ' if own is not None else '')
+                + f'{section["compiled_max_difference_rad"]:.1e} rad from NumPy')
         rows.append(f'| `integrate_many` compiled (numba {section["compiled_numba"]}, '
                     f'{section["compiled_threads"]} threads) | {section["batch_rtol"]:g} | '
                     f'{number(section["compiled_seconds"])} s '
