@@ -21,13 +21,26 @@ from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 
 NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver')
-# A stop must take at most 2 s; the wait allows for a loaded machine's scheduling.
-STOP_WAIT = 10.0
+# Wall seconds before a test calls a node hung: a guard only. A stop within the
+# node's grace (1.5 s) shows as exit 0 and no stack dump; a node still running
+# after it exits 1 with its stacks (test_shutdown.py): that, not a wall-clock
+# bound, is what the tests check.
+STOP_WAIT = 30.0
+# What a node's forced exit prints (musculo_ros.nodes.shutdown).
+FORCED_EXIT_MESSAGE = 'still running'
+STACK_DUMP = '(most recent call first)'
 
 
 def _default_stops():
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, signal.SIG_DFL)
+
+
+def _blocked_stops():
+    # As NodeProcess starts a node: a signal sent while the interpreter is still
+    # starting (slow on a loaded machine) waits for the package's own handler.
+    _default_stops()
+    signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
 
 
 def _wait_for_exit(process, timeout=STOP_WAIT):
@@ -55,35 +68,81 @@ def test_a_stop_at_a_random_moment_of_start_up_is_clean(tmp_path, name, sig):
         output = node.output()
         assert code == 0, f'{name} after {delay:.2f} s: exit {code}\n{output}'
         assert 'Traceback' not in output
+        assert FORCED_EXIT_MESSAGE not in output and STACK_DUMP not in output
+
+
+def _catches(pid, number):
+    """Return whether process ``pid`` has a handler for signal ``number`` (/proc: SigCgt)."""
+    try:
+        with open(f'/proc/{pid}/status') as status:
+            caught = next(int(line.split()[1], 16) for line in status
+                          if line.startswith('SigCgt:'))
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return bool(caught >> (number - 1) & 1)
+
+
+def _start_with_default_stops(name, log):
+    # The child starts from the default dispositions: a runner started in the
+    # background by a shell without job control ignores SIGINT, and its
+    # children would inherit that.
+    return subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT,
+                            preexec_fn=_default_stops)
 
 
 @pytest.mark.parametrize('name', NODES)
-def test_a_signal_before_the_node_handles_signals_ends_it(tmp_path, name):
-    # Without the harness's blocking, a signal in the interpreter's own start
-    # (before the package's first line) meets Python's default: the process
-    # ends all the same, and promptly. The child starts from the default
-    # dispositions: a runner started in the background by a shell without
-    # job control ignores SIGINT, and its children would inherit that.
+def test_without_the_harness_a_stop_once_the_package_has_the_signals_exits_0(tmp_path, name):
+    # Nothing blocked. Python itself never catches SIGTERM: once the process
+    # has a handler for it, the package's first line (shutdown.install) has run,
+    # and from then on a stop, whenever it comes, is a clean exit 0.
     with open(tmp_path / 'log', 'w') as log:
-        process = subprocess.Popen([executable(name)], stdout=log, stderr=subprocess.STDOUT,
-                                   preexec_fn=_default_stops)
+        process = _start_with_default_stops(name, log)
+        assert wait_until(lambda: _catches(process.pid, signal.SIGTERM)
+                          or process.poll() is not None, STOP_WAIT)
         process.send_signal(signal.SIGINT)
-        # 0 once the package took the signals over; otherwise whatever Python's
-        # default gives at that point (a KeyboardInterrupt, or an abort in the
-        # middle of the interpreter's own start).
         code = _wait_for_exit(process)
-        assert code in (0, 1, 130) or code < 0, code
+    output = (tmp_path / 'log').read_text()
+    assert code == 0, f'exit {code}\n{output}'
+    assert 'Traceback' not in output
+
+
+@pytest.mark.parametrize('name', NODES)
+def test_a_sigint_in_the_interpreters_own_start_ends_it_as_python_does(tmp_path, name):
+    # Nothing blocked, and the signal at once: before the package's first line
+    # runs, SIGINT meets Python's default. The process ends all the same:
+    # killed by SIGINT (before Python has a handler, or for an uncaught
+    # KeyboardInterrupt, as Python ends since 3.8), exit 1 with a
+    # KeyboardInterrupt (in the interpreter's own start-up imports), or 0 if the
+    # package had already taken the signal over.
+    with open(tmp_path / 'log', 'w') as log:
+        process = _start_with_default_stops(name, log)
+        process.send_signal(signal.SIGINT)
+        code = _wait_for_exit(process)
+    output = (tmp_path / 'log').read_text()
+    assert code in (0, -signal.SIGINT, 1), f'exit {code}\n{output}'
+    if code == 1:
+        assert output.strip().endswith('KeyboardInterrupt'), output
+    if code == -signal.SIGINT and output:
+        assert output.strip().endswith('KeyboardInterrupt'), output
 
 
 def test_a_busy_node_stops_within_the_grace_period(tmp_path):
-    # A stop while the monitor works (analysing, receiving) is still clean.
+    # A stop while the monitor works (analysing, receiving) is still clean, and
+    # within the grace: exit 0, and none of the forced exit's stack dump.
     node = NodeProcess('stability_monitor', ros_arguments(), log_dir=tmp_path)
     sim = NodeProcess('sim_rig', ros_arguments(rate=1000.0), log_dir=tmp_path)
     try:
-        assert wait_until(lambda: 'monitoring session' in node.output())
-        assert node.stop(signal.SIGTERM) == 0
+        assert wait_until(lambda: 'monitoring session' in node.output()
+                          or node.process.poll() is not None)
+        assert node.process.poll() is None, node.output()
+        code = node.stop(signal.SIGTERM, STOP_WAIT)
     finally:
         sim.stop(signal.SIGKILL)
+    output = node.output()
+    assert code == 0, output
+    assert not node.hung
+    assert FORCED_EXIT_MESSAGE not in output and STACK_DUMP not in output
+    assert 'Traceback' not in output
 
 
 @pytest.mark.parametrize('name,arguments,message', [
@@ -139,16 +198,77 @@ def test_a_bad_parameter_file_ends_the_node_with_one_line(tmp_path, name, conten
     assert len(output.strip().splitlines()) == 1, output
 
 
-def test_the_encoder_driver_shuts_its_bus_down_and_exits_0(tmp_path):
-    node = NodeProcess('encoder_driver', ros_arguments(
-        can__interface='udp_multicast', can__channel='239.74.200.7',
-        can__options=f'port={random.randint(20000, 60000)},hop_limit=0'), log_dir=tmp_path)
+# The encoder driver of the package, run by the package's own node_support.run
+# as its executable runs it, with one difference: its bus (a real python-can
+# bus, opened by the package's open_bus) says when its shutdown() has returned.
+WATCHED_BUS_DRIVER = '''
+import os
+import sys
+
+from musculo_ros.nodes import shutdown
+shutdown.install()
+from musculo_ros.can.bus import open_bus
+from musculo_ros.nodes.encoder_driver import EncoderDriver
+from musculo_ros.nodes.node_support import run
+
+
+def watched_bus(*args):
+    bus = open_bus(*args)
+    shut_down = bus.shutdown
+
+    def shutdown_and_say():
+        caller = sys._getframe(1).f_code.co_name  # the driver's, not a finaliser's
+        shut_down()
+        os.write(1, f'{type(bus).__name__} shut down by {caller}\\n'.encode())
+    bus.shutdown = shutdown_and_say
+    return bus
+
+
+class WatchedDriver(EncoderDriver):
+    def __init__(self):
+        super().__init__(bus_factory=watched_bus)
+
+
+sys.exit(run(WatchedDriver))
+'''
+
+
+def _udp_bus():
+    return dict(can__interface='udp_multicast', can__channel='239.74.200.7',
+                can__options=f'port={random.randint(20000, 60000)},hop_limit=0')
+
+
+def test_the_encoder_driver_shuts_its_bus_down_on_sigterm_and_exits_0(tmp_path):
+    log_path = tmp_path / 'driver.log'
+    with open(log_path, 'w') as log:
+        process = subprocess.Popen([sys.executable, '-c', WATCHED_BUS_DRIVER,
+                                    *ros_arguments(**_udp_bus())],
+                                   stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path)
+        try:
+            # Up, its bus open, and waiting for an encoder that is not there.
+            assert wait_until(lambda: 'it is started once it is heard' in log_path.read_text()
+                              or process.poll() is not None, STOP_WAIT)
+            assert process.poll() is None, log_path.read_text()
+            assert 'shut down' not in log_path.read_text()
+        finally:
+            process.send_signal(signal.SIGTERM)
+            code = _wait_for_exit(process)
+    output = log_path.read_text()
+    assert code == 0, output
+    # By the driver as it stopped (EncoderDriver._close), once.
+    assert output.count(' shut down by ') == 1, output
+    assert 'UdpMulticastBus shut down by _close' in output
+    assert 'Traceback' not in output and FORCED_EXIT_MESSAGE not in output
+
+
+def test_the_installed_encoder_driver_waiting_for_its_encoder_exits_0_on_sigterm(tmp_path):
+    node = NodeProcess('encoder_driver', ros_arguments(**_udp_bus()), log_dir=tmp_path)
     try:
-        # Up, its bus open, and waiting for an encoder that is not there.
         assert wait_until(lambda: 'it is started once it is heard' in node.output())
     finally:
-        assert node.stop(signal.SIGTERM) == 0
-    assert 'Traceback' not in node.output()
+        code = node.stop(signal.SIGTERM, STOP_WAIT)
+    assert code == 0, node.output()
+    assert 'Traceback' not in node.output() and FORCED_EXIT_MESSAGE not in node.output()
 
 
 def test_parameters_of_the_other_nodes_in_a_shared_file_are_fine(tmp_path, config_dir):
@@ -177,8 +297,8 @@ def test_a_tool_stopped_early_exits_with_the_signal_and_no_traceback(tmp_path, c
     for delay in sorted(rng.uniform(0.05, 1.0) for _ in range(3)):
         with open(tmp_path / 'log', 'w+') as log:
             process = subprocess.Popen([executable(name), *args], stdout=log,
-                                       stderr=subprocess.STDOUT, env=dict(
-                                           os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path)))
+                                       stderr=subprocess.STDOUT, preexec_fn=_blocked_stops,
+                                       env=dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path)))
             start = time.monotonic()
             while time.monotonic() - start < delay and process.poll() is None:
                 time.sleep(0.01)  # the random moment itself, not a wait for a condition

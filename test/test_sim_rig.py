@@ -3,7 +3,7 @@
 import math
 import time
 
-from conftest import DEADLINE, Inbox
+from conftest import DEADLINE, Inbox, wait_until
 from musculo_ros.core.config import MAX_BURST
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import internal_force, joint_torque
@@ -60,39 +60,106 @@ def test_over_limit_warning_names_max_tension(in_process, capfd):
     assert _joint(states.last).effort == 0.0
 
 
+def _grid_indices(stamps, rate):
+    """Return the sample numbers k of ``stamps`` (s), asserting each lies on the grid k / rate."""
+    stamps = np.asarray(stamps)
+    k = np.round(stamps * rate)
+    assert np.all(np.abs(stamps * rate - k) < 1e-6)
+    return k
+
+
 def test_samples_lie_on_the_grid_and_a_late_tick_catches_up(in_process):
     sim, states, _ = _sim(in_process, publish_clock=True, rate=200.0)
-    count = len(states)
-    # The executor does not run for a while (a stalled process): the sim owes samples.
-    stalled_until = time.monotonic() + 0.3
-    while time.monotonic() < stalled_until:
-        pass
-    assert in_process.spin_until(lambda: len(states) > count + 150)
-    stamps = np.array([_joint(m).t for m in states.messages])
+    # The executor does not run (a stalled process) until the simulation owes
+    # at least 30 samples past the newest one received: then it catches up.
+    newest = _joint(states.last).t
+    assert wait_until(lambda: sim.sim_time() >= newest + 30 / 200.0, interval=0.005)
+    owed_until = sim.sim_time()
+    assert in_process.spin_until(lambda: _joint(states.last).t >= owed_until - 1 / 200.0)
+    k = _grid_indices([_joint(m).t for m in states.messages], 200.0)
     # Every sample k / rate, none missing and none twice, across the stall too.
-    k = np.round(stamps * 200.0)
-    assert np.all(np.abs(stamps * 200.0 - k) < 1e-6)
     assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+    assert k[-1] - round(newest * 200.0) >= 30
 
 
-def test_clock_is_bounded_and_never_ahead_of_the_samples(in_process):
-    sim = in_process.node(SimRig, publish_clock=True, rate=500.0, clock_rate=20.0)
+class SteppedWall:
+    """A wall clock that the test moves: what sim_rig and its integrator read as time.monotonic."""
+
+    def __init__(self):
+        self.now = time.monotonic()
+
+    def monotonic(self):
+        return self.now
+
+    @staticmethod
+    def time():
+        return time.time()
+
+
+@pytest.fixture
+def stepped_wall(monkeypatch):
+    from musculo_ros.core import dynamics
+    from musculo_ros.nodes import sim_rig
+    wall = SteppedWall()
+    monkeypatch.setattr(sim_rig, 'time', wall)
+    monkeypatch.setattr(dynamics, 'time', wall)  # the integrator's deadline
+    return wall
+
+
+def test_clock_goes_out_once_a_clock_period_and_never_ahead_of_the_samples(in_process,
+                                                                           stepped_wall):
+    # The wall clock moves only when the test moves it, 10 ms at a time, and
+    # each step waits until the samples it makes due have arrived: a tick of
+    # sim_rig has run at that wall time. clock_rate 20 Hz: one /clock for every
+    # 50 ms period of the wall clock that a tick ran in, whatever the number
+    # of ticks, and none more.
+    rate, clock_period, step = 500.0, 1.0 / 20.0, 0.01
+    origin = stepped_wall.now  # where sim_rig's grid of clock periods starts
+    sim = in_process.node(SimRig, publish_clock=True, rate=rate, clock_rate=20.0)
     probe = in_process.probe()
     states = Inbox(probe, topics.JOINT_STATES)
     clocks = Inbox(probe, topics.CLOCK)
-    assert in_process.spin_until(lambda: len(clocks) > 0)
-    start, first = time.monotonic(), len(clocks)
-    assert in_process.spin_until(lambda: len(clocks) >= first + 10)
-    elapsed = time.monotonic() - start
-    # At most clock_rate a second of wall time (plus the one in flight), against
-    # 500 joint states a second.
-    assert len(clocks) - first <= 20.0 * elapsed + 2
-    # Each /clock carries the stamp of a sample published (its joint state may
-    # be taken after it: two subscriptions).
+
+    def move_to(wall_time):
+        stepped_wall.now = wall_time
+        due = math.floor(sim.sim_time() * rate + 1e-9)
+        assert in_process.spin_until(lambda: len(states) > 0
+                                     and round(_joint(states.last).t * rate) >= due)
+    # Discovery: what is published before it is lost, so the clock moves on until
+    # the probe hears both topics.
+    for _ in range(1000):
+        stepped_wall.now += step
+        if in_process.spin_until(lambda: len(states) > 0 and len(clocks) > 0, 0.1):
+            break
+    assert len(states) > 0 and len(clocks) > 0
+    # From the start of a period no tick has run in yet (3 ms into it, off the
+    # period boundaries), 100 steps: a second of wall time, 20 periods.
+    first_period = math.floor((stepped_wall.now - origin) / clock_period) + 1
+    start = origin + first_period * clock_period + 0.003
+    # The newest sample at the first step (real-time factor 1: simulated time is
+    # wall time since start); every earlier /clock carries an earlier one.
+    window_start = math.floor((start - origin) * rate + 1e-9) / rate
+    step_times = [start + i * step for i in range(100)]
+    for wall_time in step_times:
+        move_to(wall_time)
+    # One step into a period of its own: its /clock comes after every earlier one.
+    end = origin + (math.floor((step_times[-1] - origin) / clock_period) + 1) * clock_period + 0.003
+    move_to(end)
+    end_stamp = math.floor(sim.sim_time() * rate + 1e-9) / rate
+    assert in_process.spin_until(lambda: topics.seconds(clocks.last.clock) >= end_stamp - 1e-9)
     clock_times = [topics.seconds(m.clock) for m in clocks.messages]
-    assert in_process.spin_until(lambda: _joint(states.last).t >= clock_times[-1])
-    sample_times = {round(_joint(m).t * 500.0) for m in states.messages}
-    assert all(round(t * 500.0) in sample_times for t in clock_times)
+    in_window = [t for t in clock_times if window_start - 1e-9 <= t < end_stamp - 1e-9]
+    periods = {math.floor((t - origin) / clock_period) for t in step_times}
+    assert len(periods) == 20
+    assert len(in_window) == len(periods)
+    # Each /clock carries the stamp of a sample published: the newest one, at
+    # the first step of its period.
+    sample_numbers = set(_grid_indices([_joint(m).t for m in states.messages], rate))
+    assert set(_grid_indices(clock_times, rate)) <= sample_numbers
+    firsts = [min(t for t in step_times if math.floor((t - origin) / clock_period) == period)
+              for period in sorted(periods)]
+    expected = [math.floor((t - origin) * rate + 1e-9) / rate for t in firsts]
+    assert in_window == pytest.approx(expected, abs=1e-9)
     assert sim.sim_time() >= clock_times[-1]
 
 
