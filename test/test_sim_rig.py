@@ -1,6 +1,7 @@
 """``sim_rig``: in process where DDS is not the point, over DDS where it is."""
 
 import math
+import re
 import time
 
 from conftest import DEADLINE, Inbox, wait_until
@@ -8,7 +9,7 @@ from musculo_ros.core.config import MAX_BURST
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.nodes import topics
-from musculo_ros.nodes.sim_rig import SimRig
+from musculo_ros.nodes.sim_rig import MAX_LAG, SimRig
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
@@ -49,6 +50,52 @@ def test_malformed_and_over_limit_setpoints_are_dropped_and_the_rig_keeps_workin
     assert 'dropped a setpoint on /tension_setpoints: data' in output
     # Throttled: a burst of bad messages gives one warning, not one each.
     assert output.count('dropped a setpoint') < len(bad)
+
+
+@pytest.mark.parametrize('bad,field', [
+    ([1.0], 'data: expected 2 tensions'), ([1.0, 2.0, 3.0], 'data: expected 2 tensions'),
+    ([math.nan, 1.0], 'data[0]: tension must be finite'),
+    ([1.0, math.inf], 'data[1]: tension must be finite'),
+    ([1.0, -2.0], 'data[1]: a muscle cannot push'),
+    ([7.84, 20.5], 'data[1]: 20.5 N exceeds control.max_tension')])
+def test_after_a_bad_setpoint_the_last_good_tensions_stay(in_process, paper_config, capfd,
+                                                          bad, field):
+    config = paper_config('paper_rig_stable')
+    _, states, setpoints = _sim(in_process, rate=200.0)
+    good = internal_force(config.geometry, config.theta_d, 7.84)
+    marker = internal_force(config.geometry, config.theta_d, 5.0)  # another good one
+
+    def applied(forces):
+        sample = _joint(states.last)
+        return sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, forces)), abs=1e-12)
+    setpoints.publish(topics.setpoint_message(good))
+    assert in_process.spin_until(lambda: _joint(states.last).effort != 0.0 and applied(good))
+    first_loaded = len(states) - 1
+    setpoints.publish(Float64MultiArray(data=bad))
+    warnings = []
+
+    def warned():
+        warnings.append(capfd.readouterr().err)
+        return f'dropped a setpoint on /tension_setpoints: {field}' in ''.join(warnings)
+    assert in_process.spin_until(warned)
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 20)
+    # The marker comes after the bad setpoint on the same topic: once it acts,
+    # the bad one has long been taken.
+    setpoints.publish(topics.setpoint_message(marker))
+    assert in_process.spin_until(lambda: not applied(good) and applied(marker))
+    samples = [_joint(m) for m in states.messages[first_loaded:]]
+    switch = next(i for i, s in enumerate(samples)
+                  if s.effort != pytest.approx(float(joint_torque(config.geometry, s.theta, good)),
+                                               abs=1e-12))
+    assert switch > 20  # the good tensions, sample after sample, the bad one in between
+    for sample in samples[:switch]:
+        assert sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, good)), abs=1e-12)
+    for sample in samples[switch:]:
+        assert sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, marker)), abs=1e-12)
 
 
 def test_over_limit_warning_names_max_tension(in_process, capfd):
@@ -161,6 +208,37 @@ def test_clock_goes_out_once_a_clock_period_and_never_ahead_of_the_samples(in_pr
     expected = [math.floor((t - origin) * rate + 1e-9) / rate for t in firsts]
     assert in_window == pytest.approx(expected, abs=1e-9)
     assert sim.sim_time() >= clock_times[-1]
+
+
+def test_a_simulation_that_falls_behind_slows_down_says_by_how_much_and_skips_nothing(
+        in_process, paper_config, capfd):
+    # Falling behind for real: a penalty 10^4 times stiffer than the paper's, and
+    # the link resting on it, pressed into theta_min by the unstable case's
+    # tensions. DOP853's steps are then bounded by the contact's stiffness
+    # (some 30 wall seconds a simulated second here), far below real time.
+    config = paper_config('paper_sim_unstable')
+    values = config.as_parameters()
+    values.update({'dynamics.penalty_epsilon': 1e-7, 'theta0': values['dynamics.theta_min']})
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    sim, states, _ = _sim(in_process, publish_clock=True, rate=100.0, real_time_factor=1.0,
+                          initial_tensions=[float(f) for f in forces], **values)
+    logged = []
+
+    def warned():
+        logged.append(capfd.readouterr().err)
+        return 'running slower than real_time_factor 1' in ''.join(logged)
+    assert in_process.spin_until(warned, DEADLINE * 3)
+    held_back = re.search(r'simulated time held back by (\d+\.\d+) s so far', ''.join(logged))
+    assert held_back, ''.join(logged)
+    # It slowed down only once it was more than MAX_LAG behind (rate x 1).
+    assert float(held_back.group(1)) > MAX_LAG
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 5, DEADLINE * 3)
+    # Every sample, before and after it slowed down: none skipped, none twice.
+    samples = [_joint(m) for m in states.messages]
+    k = _grid_indices([s.t for s in samples], 100.0)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+    assert all(s.theta <= config.dynamics.theta_min for s in samples)  # in the stiff contact
 
 
 def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, paper_config):
