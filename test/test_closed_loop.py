@@ -11,6 +11,7 @@ import math
 import random
 import signal
 
+from conftest import wait_until
 from musculo_ros.core.model import internal_force
 from musculo_ros.core.monitor_rules import Level
 from musculo_ros.nodes import topics
@@ -185,12 +186,25 @@ def test_monitor_reports_stale_and_a_new_run_when_the_rig_restarts(observer, pro
     assert observer.status['consistent'] == 'true'
 
 
+def _process_state(pid):
+    """Return the state letter of process ``pid`` (/proc/<pid>/stat: 'T' when stopped)."""
+    with open(f'/proc/{pid}/stat') as stat:
+        return stat.read().rsplit(')', 1)[1].split()[0]
+
+
+# Loaded joint states the monitor must find queued when it resumes (half a
+# second of them at 100 Hz and a real-time factor of 5; its queue holds 1000).
+STALLED_SAMPLES = 250
+
+
 def test_a_monitor_stalled_at_the_step_still_times_it_from_the_command(observer, processes,
-                                                                       config_dir):
-    # Stopped for half a second (250 samples) just as the commander starts, the
-    # monitor finds every joint state queued when it resumes, the first loaded
-    # ones included: the settling time is the 4.87 s of the slow mode, not less.
-    params = config_dir / 'paper_sim_stable.yaml'
+                                                                       config_dir, paper_config):
+    # Stopped as soon as the step input is seen, and kept stopped while the
+    # rig publishes 250 loaded joint states: the monitor finds them queued when
+    # it resumes, the first loaded ones included, and times the settling from
+    # the command as if it had never stopped.
+    case = 'paper_sim_stable'
+    params = config_dir / f'{case}.yaml'
     processes('sim_rig', params, publish_clock=True, real_time_factor=5.0, rate=100.0)
     monitor = processes('stability_monitor', params, use_sim_time=True, session='stalled')
     observer.reset('stalled')
@@ -200,12 +214,21 @@ def test_a_monitor_stalled_at_the_step_still_times_it_from_the_command(observer,
     assert spin(observer, lambda: observer.setpoint is not None, DISCOVERY)
     monitor.process.send_signal(signal.SIGSTOP)
     try:
-        observer.spin_until(lambda: False, 0.5)
+        seen_before_stop = len(observer.trajectory)
+        assert wait_until(lambda: _process_state(monitor.process.pid) == 'T')
+
+        def loaded_since_the_stop():
+            return sum(1 for sample in observer.trajectory[seen_before_stop:] if sample[3])
+        assert spin(observer, lambda: loaded_since_the_stop() >= STALLED_SAMPLES, DISCOVERY)
+        # Still stopped over all of them: the stall really spanned the step's samples.
+        assert _process_state(monitor.process.pid) == 'T'
     finally:
         monitor.process.send_signal(signal.SIGCONT)
     assert spin(observer, lambda: observer.state() == 'converged')
     assert observer.status['settling_from'] == 'command'
-    assert 4.5 < float(observer.status['settling_time']) < 5.2
+    # The time an independent solution takes, to the 10 ms of the sample grid.
+    expected = expected_settling_time(case, paper_config(case).theta_d)
+    assert abs(float(observer.status['settling_time']) - expected) <= 0.02 + 1e-9
 
 
 def test_ramp_starts_when_the_commander_joins_a_running_clock(observer, processes,

@@ -1,11 +1,14 @@
-"""The installed ``closed_loop_demo``: bad input, a real run, and a stop mid-run."""
+"""The installed ``closed_loop_demo``: bad input, a real run, bags it cannot analyse, a stop."""
 
 import os
 import re
 import signal
 import subprocess
 
-from conftest import executable, wait_until
+from conftest import executable, REPO, wait_until
+from musculo_ros.tools.bags import write_joint_bag
+from musculo_ros.tools.closed_loop_demo import conclude
+import numpy as np
 import pytest
 
 
@@ -93,6 +96,64 @@ def test_bags_of_an_earlier_run_are_never_overwritten(config_dir, tmp_path):
     assert result.returncode == 2 and out == ''
     assert err.strip() == (f'closed_loop_demo: error: --bags: {tmp_path / "paper_sim_stable"} '
                            'exists; a bag is never overwritten')
+
+
+def _limp_run_bag(path, joint_name='joint1'):
+    # Two seconds of a limp rig at rest (what sim_rig records before a command).
+    t = np.arange(0.0, 2.0, 0.01)
+    return write_joint_bag(path, t, np.full(t.size, 0.17453292519943295), np.zeros(t.size),
+                           np.zeros(t.size), joint_name=joint_name)
+
+
+def test_a_bag_that_cannot_be_analysed_fails_the_demo_with_one_line_each(
+        tmp_path, config_dir, capsys):
+    # How the demo ends once its cases have run (main returns conclude(...)):
+    # one good bag, and three the analysis cannot take: never written, joint
+    # states of another joint, and a metadata.yaml that is not a bag's.
+    cases = [str(config_dir / f'{name}.yaml') for name in (
+        'paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')]
+    _limp_run_bag(tmp_path / 'paper_sim_stable')
+    _limp_run_bag(tmp_path / 'paper_rig_stable', joint_name='elbow')
+    _limp_run_bag(tmp_path / 'paper_rig_unstable')
+    (tmp_path / 'paper_rig_unstable' / 'metadata.yaml').write_text(
+        'rosbag2_bagfile_information: [')
+    status = conclude(cases, tmp_path, failures=0)
+    out, err = capsys.readouterr()
+    assert status == 1
+    errors = [line for line in out.splitlines() if ': error: ' in line]
+    assert [line.split(': error: ')[0] for line in errors] == [
+        f'analyze_bag {tmp_path / name}' for name in
+        ('paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')]
+    assert errors[0].endswith(f'{tmp_path / "paper_sim_unstable"}: no such file or directory')
+    assert "has no valid sample of joint 'joint1' (joints seen: elbow)" in errors[1]
+    assert errors[2].split(': error: ')[1].startswith(
+        f'{tmp_path / "paper_rig_unstable"}: cannot be read as a rosbag2 bag: ')
+    # The good bag is still analysed and shown.
+    assert [line.split()[0] for line in out.splitlines()
+            if line.startswith('paper_')] == ['paper_sim_stable']
+    assert out.strip().splitlines()[-1] == '3 case(s) did not finish as predicted'
+    assert 'Traceback' not in out + err
+
+
+def test_the_demo_ends_with_status_0_when_every_bag_is_analysed(tmp_path, config_dir, capsys):
+    # The counterpart of the test above: the same good bag alone fails nothing.
+    _limp_run_bag(tmp_path / 'paper_sim_stable')
+    assert conclude([str(config_dir / 'paper_sim_stable.yaml')], tmp_path, failures=0) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == \
+        'all cases behaved as the theory predicts'
+
+
+def test_demo_sh_exits_with_the_demos_status_and_its_one_line(tmp_path):
+    # scripts/demo.sh (make demo) runs the installed demo with a bag directory of
+    # its own under log/demo-bags: whatever the demo refuses, the script exits
+    # with the demo's status and its one line, and leaves no bag directory.
+    done = subprocess.run(['bash', str(REPO / 'scripts' / 'demo.sh'), '--timeout', '0'],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ('closed_loop_demo: error: --timeout: must be a positive '
+                                   'number of seconds, got 0')
+    assert done.stdout == ''
+    assert not (tmp_path / 'log').exists()
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])

@@ -201,7 +201,7 @@ def test_a_bad_parameter_file_ends_the_node_with_one_line(tmp_path, name, conten
 # The encoder driver of the package, run by the package's own node_support.run
 # as its executable runs it, with one difference: its bus (a real python-can
 # bus, opened by the package's open_bus) says when its shutdown() has returned.
-WATCHED_BUS_DRIVER = '''
+WATCHED_BUS_DRIVER = """
 import os
 import sys
 
@@ -230,12 +230,12 @@ class WatchedDriver(EncoderDriver):
 
 
 sys.exit(run(WatchedDriver))
-'''
+"""
 
 
 def _udp_bus():
-    return dict(can__interface='udp_multicast', can__channel='239.74.200.7',
-                can__options=f'port={random.randint(20000, 60000)},hop_limit=0')
+    return {'can__interface': 'udp_multicast', 'can__channel': '239.74.200.7',
+            'can__options': f'port={random.randint(20000, 60000)},hop_limit=0'}
 
 
 def test_the_encoder_driver_shuts_its_bus_down_on_sigterm_and_exits_0(tmp_path):

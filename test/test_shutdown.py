@@ -23,7 +23,7 @@ import pytest
 # Wall seconds a test waits for an exit or a line before it calls the node hung:
 # a guard only, far above the 1.5 s grace on a loaded machine.
 HANG_GUARD = 60.0
-STUCK_NODE = '''
+STUCK_NODE = """
 import sys
 import threading
 import time
@@ -59,7 +59,7 @@ def say_when_stop_requested():
 
 threading.Thread(target=say_when_stop_requested, daemon=True).start()
 sys.exit(run(Stuck, sys.argv[:1]))
-'''
+"""
 FORCED = 'still running {grace:g} s after {name}; stacks follow, exiting'
 
 

@@ -190,7 +190,8 @@ def test_clock_goes_out_once_a_clock_period_and_never_ahead_of_the_samples(in_pr
     for wall_time in step_times:
         move_to(wall_time)
     # One step into a period of its own: its /clock comes after every earlier one.
-    end = origin + (math.floor((step_times[-1] - origin) / clock_period) + 1) * clock_period + 0.003
+    last_period = math.floor((step_times[-1] - origin) / clock_period)
+    end = origin + (last_period + 1) * clock_period + 0.003
     move_to(end)
     end_stamp = math.floor(sim.sim_time() * rate + 1e-9) / rate
     assert in_process.spin_until(lambda: topics.seconds(clocks.last.clock) >= end_stamp - 1e-9)

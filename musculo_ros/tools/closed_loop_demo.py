@@ -128,8 +128,19 @@ def main(argv=None):
     finally:
         observer.destroy_node()
         rclpy.try_shutdown()
+    return conclude(args.cases, bags, failures)
+
+
+def conclude(cases, bags, failures):
+    """
+    Analyse the bags (``bags``: their directory, or None), print the last line; return the status.
+
+    ``failures``: the cases that did not behave as predicted. Every bag
+    that cannot be analysed is one more (one line each, naming it), and
+    any failure makes the exit status 1.
+    """
     if bags is not None:
-        failures += analyse_bags(args.cases, bags)
+        failures += analyse_bags(cases, bags)
     print('all cases behaved as the theory predicts' if not failures
           else f'{failures} case(s) did not finish as predicted')
     return 1 if failures else 0
