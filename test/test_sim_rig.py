@@ -242,6 +242,45 @@ def test_a_simulation_that_falls_behind_slows_down_says_by_how_much_and_skips_no
     assert all(s.theta <= config.dynamics.theta_min for s in samples)  # in the stiff contact
 
 
+def test_a_simulation_too_fast_to_publish_slows_down_in_bursts_and_goes_on_answering(
+        in_process, paper_config, capfd):
+    # 500 Hz at a real-time factor of 1000: 500000 joint states a wall second,
+    # far more than rclpy can publish. The limp rig at rest needs no integration
+    # step, so only the callback's own bounds (time and MAX_BURST) keep it short.
+    config = paper_config('paper_rig_stable')
+    sim, states, setpoints = _sim(in_process, publish_clock=True, rate=500.0,
+                                  real_time_factor=1000.0, wake_rate=1000.0)
+    published, bursts = [], [0]
+    publish, catch_up = sim._joint_states.publish, sim._catch_up
+
+    def recorded_publish(message):
+        bursts[-1] += 1
+        if bursts[-1] > 10 * MAX_BURST:  # a callback that would never end
+            raise AssertionError(f'{bursts[-1]} joint states in one callback')
+        published.append(_joint(message))
+        publish(message)
+
+    def counted_catch_up(now, deadline):
+        bursts.append(0)
+        catch_up(now, deadline)
+    sim._joint_states.publish, sim._catch_up = recorded_publish, counted_catch_up
+    logged = []
+
+    def warned():
+        logged.append(capfd.readouterr().err)
+        return 'running slower than real_time_factor 1000' in ''.join(logged)
+    assert in_process.spin_until(warned)
+    held_back = re.search(r'simulated time held back by (\d+\.\d+) s so far', ''.join(logged))
+    assert held_back and float(held_back.group(1)) > MAX_LAG * 1000.0
+    # It still answers: a setpoint acts on the samples that follow it.
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    setpoints.publish(topics.setpoint_message(forces))
+    assert in_process.spin_until(lambda: published[-1].effort != 0.0)
+    assert max(bursts) <= MAX_BURST
+    k = _grid_indices([sample.t for sample in published], 500.0)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))  # none skipped, none twice
+
+
 def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, paper_config):
     config = paper_config('paper_rig_stable')
     _, states, setpoints = _sim(in_process, publish_clock=True, rate=200.0)

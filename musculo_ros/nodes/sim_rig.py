@@ -33,9 +33,10 @@ samples it owes. The node wakes at most ``wake_rate`` times a wall second
 and publishes the samples due since the last wake-up in one burst (ten a
 wake-up at 1000 Hz and the default 100 Hz): a wake-up of the executor
 costs far more than a publish. On CAN it wakes for every frame instead,
-as a real encoder sends each on its own cycle. No callback integrates for
-longer than ``_TICK_BUDGET``, so the node always answers setpoints and
-signals; a simulation that cannot keep up (a stiff contact, a loaded
+as a real encoder sends each on its own cycle. No callback integrates and
+publishes for longer than ``_TICK_BUDGET`` (beyond one step and one sample),
+nor publishes more than ``MAX_BURST`` samples, so the node always answers
+setpoints and signals and every burst fits a subscriber's queue; a simulation that cannot keep up (a stiff contact, a loaded
 machine) slows down, says so, and never skips a sample.
 """
 
@@ -48,8 +49,8 @@ import can
 from musculo_ros.can.bus import bus_options, open_bus
 from musculo_ros.can.cia406 import NMT_COB_ID, SDO_RX_BASE
 from musculo_ros.can.sim_encoder import SimulatedEncoder
-from musculo_ros.core.config import (CAN_PARAMETERS, ENCODER_PARAMETERS, SIM_RIG_PARAMETERS,
-                                     wake_plan)
+from musculo_ros.core.config import (CAN_PARAMETERS, ENCODER_PARAMETERS, MAX_BURST,
+                                     SIM_RIG_PARAMETERS, wake_plan)
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.encoder import EncoderScaling
 from musculo_ros.core.errors import InvalidParameter
@@ -66,7 +67,7 @@ MAX_LAG = 0.25
 # Shortest timer period (s of wall time) on encoder_output:=can, where the
 # frames are not sent in bursts: each executor wake-up costs far more than a send.
 MIN_TICK = 1e-3
-# Longest one callback may integrate (s of wall time).
+# Longest one callback may integrate and publish (s of wall time).
 _TICK_BUDGET = 0.05
 # What the simulated encoder takes of the encoder.* parameters.
 _ENCODER_NAMES = ('encoder.node_id', 'encoder.signed', 'encoder.counts_per_revolution',
@@ -204,7 +205,11 @@ class SimRig(Node):
     def _catch_up(self, now, deadline):
         # Publish every sample of the k / rate grid up to now: a late tick
         # (the timer skips periods it missed) catches up instead of leaving gaps.
-        due = math.floor(now * self._rate + 1e-9)
+        # At most MAX_BURST of them a callback, and no more once the deadline
+        # has passed: publishing takes time too (at rest the integrator needs no
+        # step, and so never looks at the deadline), every burst fits the
+        # subscribers' queues, and the node goes on answering.
+        due = min(math.floor(now * self._rate + 1e-9), self._next_sample + MAX_BURST - 1)
         while self._next_sample <= due:
             sample_time = self._next_sample / self._rate
             # Every change due by this sample, in order: several setpoints may
@@ -225,6 +230,8 @@ class SimRig(Node):
                 break
             self._publish_sample(sample_time, *state)
             self._next_sample += 1
+            if time.monotonic() > deadline:
+                break
         self._publish_clock()
         lag = now - self._next_sample / self._rate
         if lag > MAX_LAG * self._rtf:
