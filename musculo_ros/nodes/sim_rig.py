@@ -36,8 +36,10 @@ costs far more than a publish. On CAN it wakes for every frame instead,
 as a real encoder sends each on its own cycle. No callback integrates and
 publishes for longer than ``_TICK_BUDGET`` (beyond one step and one sample),
 nor publishes more than ``MAX_BURST`` samples, so the node always answers
-setpoints and signals and every burst fits a subscriber's queue; a simulation that cannot keep up (a stiff contact, a loaded
-machine) slows down, says so, and never skips a sample.
+setpoints and signals and every burst fits a subscriber's queue; a
+simulation that cannot keep up (a stiff contact, a loaded machine, more
+samples than rclpy can publish) slows down, says so, and never skips a
+sample.
 """
 
 import collections
