@@ -1,14 +1,15 @@
 """``sim_rig``: in process where DDS is not the point, over DDS where it is."""
 
 import math
+import re
 import time
 
-from conftest import DEADLINE, Inbox
+from conftest import DEADLINE, Inbox, wait_until
 from musculo_ros.core.config import MAX_BURST
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.nodes import topics
-from musculo_ros.nodes.sim_rig import SimRig
+from musculo_ros.nodes.sim_rig import MAX_LAG, SimRig
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
@@ -51,6 +52,52 @@ def test_malformed_and_over_limit_setpoints_are_dropped_and_the_rig_keeps_workin
     assert output.count('dropped a setpoint') < len(bad)
 
 
+@pytest.mark.parametrize('bad,field', [
+    ([1.0], 'data: expected 2 tensions'), ([1.0, 2.0, 3.0], 'data: expected 2 tensions'),
+    ([math.nan, 1.0], 'data[0]: tension must be finite'),
+    ([1.0, math.inf], 'data[1]: tension must be finite'),
+    ([1.0, -2.0], 'data[1]: a muscle cannot push'),
+    ([7.84, 20.5], 'data[1]: 20.5 N exceeds control.max_tension')])
+def test_after_a_bad_setpoint_the_last_good_tensions_stay(in_process, paper_config, capfd,
+                                                          bad, field):
+    config = paper_config('paper_rig_stable')
+    _, states, setpoints = _sim(in_process, rate=200.0)
+    good = internal_force(config.geometry, config.theta_d, 7.84)
+    marker = internal_force(config.geometry, config.theta_d, 5.0)  # another good one
+
+    def applied(forces):
+        sample = _joint(states.last)
+        return sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, forces)), abs=1e-12)
+    setpoints.publish(topics.setpoint_message(good))
+    assert in_process.spin_until(lambda: _joint(states.last).effort != 0.0 and applied(good))
+    first_loaded = len(states) - 1
+    setpoints.publish(Float64MultiArray(data=bad))
+    warnings = []
+
+    def warned():
+        warnings.append(capfd.readouterr().err)
+        return f'dropped a setpoint on /tension_setpoints: {field}' in ''.join(warnings)
+    assert in_process.spin_until(warned)
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 20)
+    # The marker comes after the bad setpoint on the same topic: once it acts,
+    # the bad one has long been taken.
+    setpoints.publish(topics.setpoint_message(marker))
+    assert in_process.spin_until(lambda: not applied(good) and applied(marker))
+    samples = [_joint(m) for m in states.messages[first_loaded:]]
+    switch = next(i for i, s in enumerate(samples)
+                  if s.effort != pytest.approx(float(joint_torque(config.geometry, s.theta, good)),
+                                               abs=1e-12))
+    assert switch > 20  # the good tensions, sample after sample, the bad one in between
+    for sample in samples[:switch]:
+        assert sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, good)), abs=1e-12)
+    for sample in samples[switch:]:
+        assert sample.effort == pytest.approx(
+            float(joint_torque(config.geometry, sample.theta, marker)), abs=1e-12)
+
+
 def test_over_limit_warning_names_max_tension(in_process, capfd):
     _, states, setpoints = _sim(in_process, rate=100.0)
     setpoints.publish(topics.setpoint_message([1e9, 1e9]))
@@ -60,40 +107,178 @@ def test_over_limit_warning_names_max_tension(in_process, capfd):
     assert _joint(states.last).effort == 0.0
 
 
+def _grid_indices(stamps, rate):
+    """Return the sample numbers k of ``stamps`` (s), asserting each lies on the grid k / rate."""
+    stamps = np.asarray(stamps)
+    k = np.round(stamps * rate)
+    assert np.all(np.abs(stamps * rate - k) < 1e-6)
+    return k
+
+
 def test_samples_lie_on_the_grid_and_a_late_tick_catches_up(in_process):
     sim, states, _ = _sim(in_process, publish_clock=True, rate=200.0)
-    count = len(states)
-    # The executor does not run for a while (a stalled process): the sim owes samples.
-    stalled_until = time.monotonic() + 0.3
-    while time.monotonic() < stalled_until:
-        pass
-    assert in_process.spin_until(lambda: len(states) > count + 150)
-    stamps = np.array([_joint(m).t for m in states.messages])
+    # The executor does not run (a stalled process) until the simulation owes
+    # at least 30 samples past the newest one received: then it catches up.
+    newest = _joint(states.last).t
+    assert wait_until(lambda: sim.sim_time() >= newest + 30 / 200.0, interval=0.005)
+    owed_until = sim.sim_time()
+    assert in_process.spin_until(lambda: _joint(states.last).t >= owed_until - 1 / 200.0)
+    k = _grid_indices([_joint(m).t for m in states.messages], 200.0)
     # Every sample k / rate, none missing and none twice, across the stall too.
-    k = np.round(stamps * 200.0)
-    assert np.all(np.abs(stamps * 200.0 - k) < 1e-6)
     assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+    assert k[-1] - round(newest * 200.0) >= 30
 
 
-def test_clock_is_bounded_and_never_ahead_of_the_samples(in_process):
-    sim = in_process.node(SimRig, publish_clock=True, rate=500.0, clock_rate=20.0)
+class SteppedWall:
+    """A wall clock that the test moves: what sim_rig and its integrator read as time.monotonic."""
+
+    def __init__(self):
+        self.now = time.monotonic()
+
+    def monotonic(self):
+        return self.now
+
+    @staticmethod
+    def time():
+        return time.time()
+
+
+@pytest.fixture
+def stepped_wall(monkeypatch):
+    from musculo_ros.core import dynamics
+    from musculo_ros.nodes import sim_rig
+    wall = SteppedWall()
+    monkeypatch.setattr(sim_rig, 'time', wall)
+    monkeypatch.setattr(dynamics, 'time', wall)  # the integrator's deadline
+    return wall
+
+
+def test_clock_goes_out_once_a_clock_period_and_never_ahead_of_the_samples(in_process,
+                                                                           stepped_wall):
+    # The wall clock moves only when the test moves it, 10 ms at a time, and
+    # each step waits until the samples it makes due have arrived: a tick of
+    # sim_rig has run at that wall time. clock_rate 20 Hz: one /clock for every
+    # 50 ms period of the wall clock that a tick ran in, whatever the number
+    # of ticks, and none more.
+    rate, clock_period, step = 500.0, 1.0 / 20.0, 0.01
+    origin = stepped_wall.now  # where sim_rig's grid of clock periods starts
+    sim = in_process.node(SimRig, publish_clock=True, rate=rate, clock_rate=20.0)
     probe = in_process.probe()
     states = Inbox(probe, topics.JOINT_STATES)
     clocks = Inbox(probe, topics.CLOCK)
-    assert in_process.spin_until(lambda: len(clocks) > 0)
-    start, first = time.monotonic(), len(clocks)
-    assert in_process.spin_until(lambda: len(clocks) >= first + 10)
-    elapsed = time.monotonic() - start
-    # At most clock_rate a second of wall time (plus the one in flight), against
-    # 500 joint states a second.
-    assert len(clocks) - first <= 20.0 * elapsed + 2
-    # Each /clock carries the stamp of a sample published (its joint state may
-    # be taken after it: two subscriptions).
+
+    def move_to(wall_time):
+        stepped_wall.now = wall_time
+        due = math.floor(sim.sim_time() * rate + 1e-9)
+        assert in_process.spin_until(lambda: len(states) > 0
+                                     and round(_joint(states.last).t * rate) >= due)
+    # Discovery: what is published before it is lost, so the clock moves on until
+    # the probe hears both topics.
+    for _ in range(1000):
+        stepped_wall.now += step
+        if in_process.spin_until(lambda: len(states) > 0 and len(clocks) > 0, 0.1):
+            break
+    assert len(states) > 0 and len(clocks) > 0
+    # From the start of a period no tick has run in yet (3 ms into it, off the
+    # period boundaries), 100 steps: a second of wall time, 20 periods.
+    first_period = math.floor((stepped_wall.now - origin) / clock_period) + 1
+    start = origin + first_period * clock_period + 0.003
+    # The newest sample at the first step (real-time factor 1: simulated time is
+    # wall time since start); every earlier /clock carries an earlier one.
+    window_start = math.floor((start - origin) * rate + 1e-9) / rate
+    step_times = [start + i * step for i in range(100)]
+    for wall_time in step_times:
+        move_to(wall_time)
+    # One step into a period of its own: its /clock comes after every earlier one.
+    last_period = math.floor((step_times[-1] - origin) / clock_period)
+    end = origin + (last_period + 1) * clock_period + 0.003
+    move_to(end)
+    end_stamp = math.floor(sim.sim_time() * rate + 1e-9) / rate
+    assert in_process.spin_until(lambda: topics.seconds(clocks.last.clock) >= end_stamp - 1e-9)
     clock_times = [topics.seconds(m.clock) for m in clocks.messages]
-    assert in_process.spin_until(lambda: _joint(states.last).t >= clock_times[-1])
-    sample_times = {round(_joint(m).t * 500.0) for m in states.messages}
-    assert all(round(t * 500.0) in sample_times for t in clock_times)
+    in_window = [t for t in clock_times if window_start - 1e-9 <= t < end_stamp - 1e-9]
+    periods = {math.floor((t - origin) / clock_period) for t in step_times}
+    assert len(periods) == 20
+    assert len(in_window) == len(periods)
+    # Each /clock carries the stamp of a sample published: the newest one, at
+    # the first step of its period.
+    sample_numbers = set(_grid_indices([_joint(m).t for m in states.messages], rate))
+    assert set(_grid_indices(clock_times, rate)) <= sample_numbers
+    firsts = [min(t for t in step_times if math.floor((t - origin) / clock_period) == period)
+              for period in sorted(periods)]
+    expected = [math.floor((t - origin) * rate + 1e-9) / rate for t in firsts]
+    assert in_window == pytest.approx(expected, abs=1e-9)
     assert sim.sim_time() >= clock_times[-1]
+
+
+def test_a_simulation_that_falls_behind_slows_down_says_by_how_much_and_skips_nothing(
+        in_process, paper_config, capfd):
+    # Falling behind for real: a penalty 10^4 times stiffer than the paper's, and
+    # the link resting on it, pressed into theta_min by the unstable case's
+    # tensions. DOP853's steps are then bounded by the contact's stiffness
+    # (some 30 wall seconds a simulated second here), far below real time.
+    config = paper_config('paper_sim_unstable')
+    values = config.as_parameters()
+    values.update({'dynamics.penalty_epsilon': 1e-7, 'theta0': values['dynamics.theta_min']})
+    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
+    sim, states, _ = _sim(in_process, publish_clock=True, rate=100.0, real_time_factor=1.0,
+                          initial_tensions=[float(f) for f in forces], **values)
+    logged = []
+
+    def warned():
+        logged.append(capfd.readouterr().err)
+        return 'running slower than real_time_factor 1' in ''.join(logged)
+    assert in_process.spin_until(warned, DEADLINE * 3)
+    held_back = re.search(r'simulated time held back by (\d+\.\d+) s so far', ''.join(logged))
+    assert held_back, ''.join(logged)
+    # It slowed down only once it was more than MAX_LAG behind (rate x 1).
+    assert float(held_back.group(1)) > MAX_LAG
+    count = len(states)
+    assert in_process.spin_until(lambda: len(states) > count + 5, DEADLINE * 3)
+    # Every sample, before and after it slowed down: none skipped, none twice.
+    samples = [_joint(m) for m in states.messages]
+    k = _grid_indices([s.t for s in samples], 100.0)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
+    assert all(s.theta <= config.dynamics.theta_min for s in samples)  # in the stiff contact
+
+
+def test_a_simulation_too_fast_to_publish_slows_down_in_bursts_and_goes_on_answering(
+        in_process, paper_config, capfd):
+    # 500 Hz at a real-time factor of 1000: 500000 joint states a wall second,
+    # far more than rclpy can publish. The limp rig at rest needs no integration
+    # step, so only the callback's own bounds (time and MAX_BURST) keep it short.
+    config = paper_config('paper_rig_stable')
+    sim, states, setpoints = _sim(in_process, publish_clock=True, rate=500.0,
+                                  real_time_factor=1000.0, wake_rate=1000.0)
+    published, bursts = [], [0]
+    publish, catch_up = sim._joint_states.publish, sim._catch_up
+
+    def recorded_publish(message):
+        bursts[-1] += 1
+        if bursts[-1] > 10 * MAX_BURST:  # a callback that would never end
+            raise AssertionError(f'{bursts[-1]} joint states in one callback')
+        published.append(_joint(message))
+        publish(message)
+
+    def counted_catch_up(now, deadline):
+        bursts.append(0)
+        catch_up(now, deadline)
+    sim._joint_states.publish, sim._catch_up = recorded_publish, counted_catch_up
+    logged = []
+
+    def warned():
+        logged.append(capfd.readouterr().err)
+        return 'running slower than real_time_factor 1000' in ''.join(logged)
+    assert in_process.spin_until(warned)
+    held_back = re.search(r'simulated time held back by (\d+\.\d+) s so far', ''.join(logged))
+    assert held_back and float(held_back.group(1)) > MAX_LAG * 1000.0
+    # It still answers: a setpoint acts on the samples that follow it.
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    setpoints.publish(topics.setpoint_message(forces))
+    assert in_process.spin_until(lambda: published[-1].effort != 0.0)
+    assert max(bursts) <= MAX_BURST
+    k = _grid_indices([sample.t for sample in published], 500.0)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))  # none skipped, none twice
 
 
 def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, paper_config):
