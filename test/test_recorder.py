@@ -243,8 +243,11 @@ def test_sigint_in_the_middle_of_a_run_leaves_a_complete_bag_within_the_grace(
     sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
                                                rate=500.0), tmp_path)
     try:
-        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 500,
-                                   3 * DEADLINE)
+        # Both listening: the test subscriber, discovered on its own (a loaded
+        # machine may match it to sim_rig well after the recorder), has its
+        # share of the run too.
+        assert observer.spin_until(lambda: observer.recorded(topics.JOINT_STATES) >= 500
+                                   and len(observer.trajectory) >= 100, 3 * DEADLINE)
         # While sim_rig still publishes, so that the drain runs its longest; the
         # test subscriber keeps listening.
         recorder.process.send_signal(signal.SIGINT)
