@@ -6,14 +6,16 @@ the simulated CiA 406 encoder that sim_rig uses (to exercise NMT, SDO and
 heartbeats through the canopen library). Every wait has a deadline.
 """
 
+import logging
 import math
 import pathlib
+import subprocess
 import threading
 import time
 import uuid
 
 import can
-from conftest import Inbox, wait_until
+from conftest import DEADLINE, Inbox, wait_until
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from musculo_ros.can import cia406
@@ -25,6 +27,7 @@ from musculo_ros.core.encoder import EncoderScaling
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.encoder_driver import EncoderDriver
+from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
@@ -182,6 +185,9 @@ def test_the_dbc_path_decodes_a_frame_of_the_sample_file(in_process, bus_channel
     ({'encoder__protocol': 'canopen'}, 'encoder.protocol'),
     ({'encoder__direction': 0}, 'encoder.direction'),
     ({'can__options': 'port'}, 'can.options'),
+    ({'can__interface': 'nonexistent_iface'}, 'can.interface'),
+    ({'can__interface': 'udp_multicast', 'can__options': 'port=99999999'}, 'can.options'),
+    ({'can__interface': 'socketcand', 'can__options': 'host=127.0.0.1'}, 'can.options'),
 ])
 def test_bad_parameters_name_the_parameter(in_process, bus_channel, parameters, name):
     with pytest.raises(InvalidParameter) as error:
@@ -616,3 +622,100 @@ def test_an_sdo_request_lost_once_is_sent_again(in_process, bus_channel, capfd):
         assert len(requests) == 2 and requests[0] == requests[1]  # the same read, once more
     finally:
         network.disconnect()
+
+
+def test_an_integer_range_is_shown_in_integers(in_process, bus_channel):
+    with pytest.raises(InvalidParameter) as error:
+        driver(in_process, bus_channel[0], encoder__counts_per_revolution=0)
+    assert 'must lie in [1, 2147483647] counts/rev, got 0' in str(error.value)
+
+
+@pytest.mark.parametrize('arguments, message', [
+    ({'can__interface': 'nonexistent_iface'},
+     "can.interface: python-can has no interface 'nonexistent_iface'"),
+    ({'can__interface': 'udp_multicast', 'can__channel': '239.74.200.8',
+      'can__options': 'port=99999999'},
+     'can.options: python-can refuses the options port=99999999: Port config must be inside '
+     '0-65535 range!'),
+])
+def test_bus_settings_that_can_never_work_end_the_process_with_one_line(
+        tmp_path, arguments, message):
+    node = NodeProcess('encoder_driver', ros_arguments(**arguments), log_dir=tmp_path)
+    try:
+        code = node.process.wait(DEADLINE)
+    except subprocess.TimeoutExpired:
+        node.stop()
+        raise AssertionError(f'still running, retrying:\n{node.output()}') from None
+    output = node.output()
+    assert code == 2, output
+    lines = output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f'encoder_driver: error: {message}'), output
+
+
+def test_settings_refused_once_the_bus_appears_end_the_node_with_status_2(
+        in_process, bus_channel, capfd):
+    attempts = []
+
+    def appears_then_refuses(interface, channel_name, bitrate, options, can_ids):
+        attempts.append(channel_name)
+        if len(attempts) == 1:
+            raise can.CanInitializationError('no such device')
+        raise InvalidParameter('can.options', 'the slcan interface refuses the options '
+                                              'bitrate=7: Invalid bitrate')
+    node = driver(in_process, bus_channel[0], bus_factory=appears_then_refuses)
+    assert in_process.spin_until(lambda: node.stop_requested)
+    assert node.exit_status == 2 and len(attempts) == 2  # and no more attempts
+    assert 'can.options: the slcan interface refuses' in capfd.readouterr().err
+
+
+def test_an_encoder_that_does_not_answer_gets_the_drivers_line_not_canopens(
+        in_process, bus_channel, capfd, caplog):
+    # canopen logs through Python's logging (bare lines on stderr in a node; pytest
+    # takes them here): its lines of the timed-out read must not reach a handler
+    # that shows warnings.
+    driver(in_process, bus_channel[0])  # nobody on the bus answers the SDO read
+    assert 'no SDO answer from node 1 reading the device type 0x1000' in capfd.readouterr().err
+    canopen = [r for r in caplog.records if r.name.startswith('canopen')]
+    assert any('Transfer aborted by client with code 0x05040000' in r.getMessage()
+               for r in canopen)  # it did abort the transfer ...
+    assert all(r.levelno == logging.DEBUG for r in canopen)  # ... and says so at debug
+
+
+def _reader_threads():
+    return [t for t in threading.enumerate() if t.name == 'can-reader' and t.is_alive()]
+
+
+def test_a_socketcand_server_that_goes_and_comes_back_is_reconnected(in_process):
+    from test_bus import SocketcandServer
+    server = SocketcandServer()
+    options = f'host=127.0.0.1,port={server.port}'
+    try:
+        node = driver(in_process, 'can0', can__interface='socketcand', can__options=options)
+        inbox = Inbox(in_process.probe(), topics.JOINT_STATES)
+        assert in_process.spin_until(lambda: node.status_values()['active'] == 'true'
+                                     and server.clients == 1)
+        assert len(_reader_threads()) == 1
+        for counts in (1, 2):
+            expected = len(inbox) + 1
+            server.frame(TPDO1, cia406.encode_position(counts, False))
+            assert in_process.spin_until(lambda: len(inbox) == expected)
+        first = server
+        first.stop()  # the server is gone: the end of its stream is a vanished bus
+        assert in_process.spin_until(lambda: node.status_values()['state'] == 'bus down')
+        assert node.status_values()['bus_errors'] == '1'
+        assert _reader_threads() == []  # closed, in back-off: no reader left to spin
+        server = SocketcandServer(first.port)  # back, on the same port
+        assert in_process.spin_until(lambda: node.status_values()['reconnects'] == '1'
+                                     and server.clients == 1)
+        assert len(_reader_threads()) == 1
+        # The start sequence ran again on the new connection: the device type read.
+        assert in_process.spin_until(lambda: (0x601, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+                                     in server.received)
+        for counts in (3, 4):
+            expected = len(inbox) + 1
+            server.frame(TPDO1, cia406.encode_position(counts, False))
+            assert in_process.spin_until(lambda: len(inbox) == expected)
+        assert positions(inbox)[-1] == pytest.approx(2 * math.pi * 4 / 16384)
+        assert node.status_values()['state'] == 'ok'
+    finally:
+        server.stop()

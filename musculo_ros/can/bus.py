@@ -5,7 +5,8 @@ The python-can side: a bus from parameters, and a reader thread that notices its
 kvaser, slcan, virtual, udp_multicast, ...) from ``can.interface``,
 ``can.channel``, ``can.bitrate`` and ``can.options``, with receive
 filters for the ids a protocol needs where the kernel applies them
-(SocketCAN; see :func:`receive_filters`). :class:`BusReader` receives on
+(SocketCAN; see :func:`receive_filters`), after :func:`check_bus_settings`
+has refused what can never work. :class:`BusReader` receives on
 its own thread and hands each frame to a callback; when the bus raises
 (an adapter unplugged, an interface taken down) it reports the error
 once and stops, so that its owner can close the bus and reopen it.
@@ -13,9 +14,13 @@ python-can's ``Notifier`` would keep calling a dead bus instead.
 :class:`Backoff` spaces the attempts to open it again.
 """
 
+import importlib
+import inspect
+import socket
 import threading
 
 import can
+from can.interfaces.socketcand import SocketCanDaemonBus
 from musculo_ros.core.errors import InvalidParameter
 
 # How long one receive blocks (s): the reader checks for a stop this often.
@@ -74,19 +79,110 @@ def receive_filters(interface, can_ids):
     return [{'can_id': can_id, 'can_mask': 0x7FF, 'extended': False} for can_id in can_ids]
 
 
+def _arguments(channel, bitrate, options):
+    arguments = dict(options or {}, channel=channel)
+    if bitrate:
+        arguments['bitrate'] = bitrate
+    return arguments
+
+
+def _options_text(options):
+    return ','.join(f'{name}={value}' for name, value in (options or {}).items()) or 'none'
+
+
+def check_bus_settings(interface, channel, bitrate=0, options=None):
+    """
+    Raise :class:`InvalidParameter` for bus settings that no retry can make work.
+
+    An interface python-can does not know, or cannot load here, names
+    ``can.interface``; options python-can refuses (a port out of range) or
+    an interface's required argument missing from them name ``can.options``.
+    Nothing is opened: what is left to fail is a bus that is not there (yet).
+    """
+    known = sorted(can.interfaces.VALID_INTERFACES)
+    if interface not in known:
+        raise InvalidParameter('can.interface', f'python-can has no interface {interface!r} '
+                                                f'(it has {", ".join(known)})')
+    arguments = _arguments(channel, bitrate, options)
+    try:
+        can.util.load_config(config=dict(arguments, interface=interface))
+    except ValueError as error:  # python-can's own checks of the arguments
+        raise InvalidParameter('can.options', f'python-can refuses the options '
+                                              f'{_options_text(options)}: {error}') from None
+    module_name, class_name = can.interfaces.BACKENDS[interface]
+    try:
+        bus_class = getattr(importlib.import_module(module_name), class_name)
+    except Exception as error:  # a missing vendor library, another platform's module
+        raise InvalidParameter('can.interface', f'python-can cannot load its {interface} '
+                                                f'interface here: {error}') from None
+    parameters = list(inspect.signature(bus_class.__init__).parameters.values())[1:]
+    missing = [p.name for p in parameters if p.default is p.empty and p.name not in arguments
+               and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    if missing:
+        raise InvalidParameter('can.options', f'the {interface} interface needs '
+                                              f'{" and ".join(missing)} (name=value)')
+
+
 def open_bus(interface, channel, bitrate=0, options=None, can_ids=()):
     """
     Open a python-can bus for ``can_ids`` (11-bit), filtered where the kernel does it.
 
     ``bitrate`` 0 leaves the bit rate as the interface has it (SocketCAN
-    sets it with ``ip link``). Raises ``can.CanError`` (or ``OSError``)
-    when the bus cannot be opened.
+    sets it with ``ip link``). Raises :class:`InvalidParameter` for
+    settings python-can refuses (see :func:`check_bus_settings`; its
+    ``TypeError`` or ``ValueError`` when opening too), and ``can.CanError``
+    or ``OSError`` when the bus cannot be opened now.
     """
-    arguments = dict(options or {})
-    if bitrate:
-        arguments['bitrate'] = bitrate
-    return can.Bus(interface=interface, channel=channel,
-                   can_filters=receive_filters(interface, can_ids), **arguments)
+    check_bus_settings(interface, channel, bitrate, options)
+    arguments = _arguments(channel, bitrate, options)
+    filters = receive_filters(interface, can_ids)
+    try:
+        if interface == 'socketcand':
+            return SocketcandBus(can_filters=filters, **arguments)
+        return can.Bus(interface=interface, can_filters=filters, **arguments)
+    except (TypeError, ValueError) as error:  # the interface's own refusal of an argument
+        raise InvalidParameter('can.options', f'the {interface} interface refuses the options '
+                                              f'{_options_text(options)}: {error}') from None
+
+
+class SocketcandBus(SocketCanDaemonBus):
+    """
+    python-can's socketcand bus, on which a server that went away is an error.
+
+    python-can's own (4.6) takes the end of the TCP stream for a quiet bus:
+    ``recv`` returns None at once, forever, and a reader calling it spins
+    on a core. Here the end of the stream raises, as an unplugged adapter
+    does elsewhere, so that the driver closes the bus and reopens it with
+    back-off. And a server that is not there is one quick refusal:
+    python-can retries a refused connection for 10 s, in a busy loop, with a
+    warning each time.
+    """
+
+    def __init__(self, channel, host, port, connect_timeout=2.0, **kwargs):
+        try:
+            socket.create_connection((host, port), timeout=connect_timeout).close()
+        except OSError as error:
+            raise can.CanInitializationError(f'no socketcand server at {host}:{port} '
+                                             f'({error})') from None
+        self._address = f'{host}:{port}'
+        super().__init__(channel, host, port, **kwargs)
+
+    def _recv_internal(self, timeout):
+        message, filtered = super()._recv_internal(timeout)
+        if message is None and self._stream_ended():
+            raise can.CanOperationError(f'the socketcand server {self._address} closed '
+                                        'the connection')
+        return message, filtered
+
+    def _stream_ended(self):
+        # python-can keeps its socket private: the name it mangles to.
+        connection = self._SocketCanDaemonBus__socket
+        try:
+            return connection.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b''
+        except BlockingIOError:
+            return False  # open, nothing waiting: a quiet bus
+        except OSError:
+            return True  # reset, or closed under us
 
 
 class BusReader:

@@ -19,6 +19,7 @@ No ROS here: the node (:mod:`musculo_ros.nodes.encoder_driver`) wires it.
 """
 
 from dataclasses import dataclass
+import logging
 import struct
 import threading
 import time
@@ -44,6 +45,23 @@ _START_GRACE = 1.0
 _RETRY = 1.0
 # What a python-can bus raises when it cannot send (canopen passes them on).
 _SEND_ERRORS = (can.CanError, OSError, RuntimeError)
+
+
+# canopen's own lines of an SDO request left unanswered: its retry (a warning)
+# and its abort of the transfer (an error), for every request that times out,
+# as bare lines outside the ROS log. The driver says the same in its own words
+# (which node, which object, what next), so these go to debug.
+_UNANSWERED = ('No SDO response received', 'Transfer aborted by client with code 0x05040000')
+
+
+def _unanswered_at_debug(record):
+    """Lower canopen's lines of an unanswered SDO request to debug (a logging filter)."""
+    if record.getMessage() in _UNANSWERED:
+        record.levelno, record.levelname = logging.DEBUG, 'DEBUG'
+    return True
+
+
+logging.getLogger('canopen.sdo.client').addFilter(_unanswered_at_debug)
 
 
 @dataclass(frozen=True)

@@ -289,6 +289,12 @@ def default_parameters(specs=RIG_PARAMETERS):
     return {spec.name: spec.default for spec in specs}
 
 
+def range_text(spec):
+    """Return a spec's range as ``[minimum, maximum]``, integers in full (not 2.14748e+09)."""
+    return '[' + ', '.join(str(bound) if isinstance(bound, int) else f'{bound:g}'
+                           for bound in (spec.minimum, spec.maximum)) + ']'
+
+
 def check_value(spec, value):
     """Check one value against its spec's type and range; return it (ints as given)."""
     if spec.kind is float:
@@ -318,8 +324,7 @@ def check_value(spec, value):
                                           f'got {value!r}')
     if spec.minimum is not None and not (spec.minimum <= value <= spec.maximum):
         unit = '' if spec.unit == '-' else f' {spec.unit}'
-        raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
-                                          f'{unit}, got {value}')
+        raise InvalidParameter(spec.name, f'must lie in {range_text(spec)}{unit}, got {value}')
     return value
 
 

@@ -39,7 +39,7 @@ import sys
 import threading
 import time
 
-from musculo_ros.can.bus import Backoff, bus_options, BusReader, open_bus
+from musculo_ros.can.bus import Backoff, bus_options, BusReader, check_bus_settings, open_bus
 from musculo_ros.can.cia406 import MalformedFrame
 from musculo_ros.can.protocols import (BusFailed, Emergency, make_protocol, Position, Rebooted,
                                        StartFailed)
@@ -89,6 +89,8 @@ class EncoderDriver(LifecycleNode):
         self._scaling = scaling_of(values)
         self._bus_arguments = (values['can.interface'], values['can.channel'],
                                values['can.bitrate'], bus_options(values['can.options']))
+        # Settings that can never work end the node here: no retry would mend them.
+        check_bus_settings(*self._bus_arguments)
         self._bus_factory = bus_factory
         self._joint_name = values['joint_name']
         self._unwrap = Unwrapper(self._scaling.range_counts or self._protocol.field_range,
@@ -100,6 +102,8 @@ class EncoderDriver(LifecycleNode):
         self._bus = self._reader = None
         self._bus_failure = None
         self._reopen_at = None
+        self._refused = None  # InvalidParameter: bus settings python-can refused when opening
+        self.stop_requested, self.exit_status = False, 0  # read by node_support.run
         self._active = False
         self._published = 0  # joint states sent (the reader thread's count)
         self._last_counts = None
@@ -118,11 +122,24 @@ class EncoderDriver(LifecycleNode):
         self._autostart = values['autostart']
         self._autostart_at = None  # steady-clock time of the next configure attempt
         if self._autostart:
-            self._start_up()
+            self._start_up(first=True)
 
-    def _start_up(self):
-        """Configure and activate; retried with back-off while the bus cannot be opened."""
+    def _start_up(self, first=False):
+        """
+        Configure and activate; retried with back-off while the bus cannot be opened.
+
+        Settings python-can refuses end the node with exit status 2: raised
+        on the first attempt (the node's start-up), through ``stop_requested``
+        on a later one (the bus appeared, and then refused them).
+        """
         self.trigger_configure()
+        if self._refused is not None:
+            if first:
+                raise self._refused
+            self.get_logger().error(f'{self._refused}: the node ends')
+            self.stop_requested, self.exit_status = True, 2
+            self._autostart_at = None
+            return
         if self._bus is None:
             delay = self._backoff.next_delay()
             self._autostart_at = time.monotonic() + delay
@@ -140,8 +157,14 @@ class EncoderDriver(LifecycleNode):
     # --- lifecycle -------------------------------------------------------------
 
     def on_configure(self, state):
+        self._refused = None
         try:
             self._open()
+        except InvalidParameter as error:  # settings python-can refuses: no retry mends them
+            self._refused = error
+            if not self._autostart:  # else _start_up reports it, and ends the node
+                self.get_logger().error(f'cannot open {self._describe_bus()}: {error}')
+            return TransitionCallbackReturn.FAILURE
         except Exception as error:  # any interface's failure to open
             self.get_logger().error(f'cannot open {self._describe_bus()}: {error}')
             return TransitionCallbackReturn.FAILURE

@@ -17,7 +17,7 @@ import re
 import sys
 
 from musculo_ros.core.config import (ALL_PARAMETERS, check_value, config_from_parameters,
-                                     load_parameter_file, RIG_PARAMETERS)
+                                     load_parameter_file, range_text, RIG_PARAMETERS)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import shutdown
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -87,8 +87,8 @@ def declare_parameters(node, specs, live=()):
             found = re.search(r'Invalid parameter value \((.*)\) for parameter', str(error))
             got = f', got {found.group(1)}' if found else ''
             unit = '' if spec.unit == '-' else f' {spec.unit}'
-            raise InvalidParameter(spec.name, f'must lie in [{spec.minimum:g}, {spec.maximum:g}]'
-                                              f'{unit}{got}') from None
+            raise InvalidParameter(spec.name,
+                                   f'must lie in {range_text(spec)}{unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
         values[spec.name] = (spec.kind(parameter.value) if spec.kind in (list, tuple)
