@@ -1,14 +1,16 @@
 """The encoder protocols: the registry, CiA 406 events, the DBC decoder (no ROS, no bus)."""
 
 import pathlib
+import threading
 import uuid
 
 import can
 import cantools
+from conftest import DEADLINE
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import MalformedFrame, NmtState
 from musculo_ros.can.protocols import (Cia406Protocol, DbcProtocol, make_protocol, Position,
-                                       PROTOCOLS, Rebooted)
+                                       PROTOCOLS, Rebooted, StartFailed)
 from musculo_ros.core.config import default_parameters, ENCODER_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
 import pytest
@@ -148,3 +150,29 @@ def test_an_encoder_that_goes_operational_is_not_started_again():
     finally:
         protocol.detach()
         bus.shutdown()
+
+
+def test_a_stop_ends_a_wait_for_an_sdo_answer_that_does_not_come():
+    # A node stopping at start-up must not wait out the SDO time-outs (a minute here).
+    protocol = Cia406Protocol(sdo_timeout=60.0)
+    stopping = threading.Event()
+    protocol.abandon = stopping.is_set
+    bus = can.Bus(interface='virtual', channel=f'sdo-{uuid.uuid4().hex[:8]}')
+    protocol.attach(bus)
+    failures = []
+
+    def check():
+        try:
+            protocol.check()
+        except StartFailed as error:
+            failures.append(error)
+    waiting = threading.Thread(target=check)
+    waiting.start()
+    try:
+        stopping.set()
+        waiting.join(DEADLINE)
+        assert not waiting.is_alive()
+    finally:
+        protocol.detach()
+        bus.shutdown()
+    assert len(failures) == 1 and 'no SDO answer from node 1' in str(failures[0])

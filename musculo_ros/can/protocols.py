@@ -37,6 +37,8 @@ SDO_TIMEOUT = default_parameters(ENCODER_PARAMETERS)['encoder.sdo_timeout']
 # Tries of an SDO request before it counts as unanswered: one lost frame, or
 # an answer late on a loaded machine or behind a slow adapter, is not a fault.
 SDO_TRIES = 2
+# How often an SDO request waiting for its answer looks whether to give up (s).
+_SDO_POLL = 0.05
 # A pre-operational heartbeat within this long of a start sequence is that
 # sequence still taking effect, not a reboot (s).
 _START_GRACE = 1.0
@@ -120,6 +122,12 @@ class EncoderProtocol:
     """The interface of a protocol; see the module's docstring."""
 
     name = None
+
+    @staticmethod
+    def abandon():
+        """Return whether to give up waiting on the encoder (the node is stopping)."""
+        return False
+
     # The wrap of the position field itself (counts), 0 for none: the angle is
     # unwrapped across it when encoder.range_counts gives no other.
     field_range = 0
@@ -207,10 +215,24 @@ class Cia406Protocol(EncoderProtocol):
         # reads the bus and feeds it every frame that is not a position.
         network = canopen.Network(bus)
         node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
-        node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
         node.sdo.MAX_RETRIES = SDO_TRIES  # canopen counts the first request among its tries
+        # canopen waits sdo_timeout in one piece; in pieces, a stop ends the wait.
+        node.sdo.RESPONSE_TIMEOUT = min(_SDO_POLL, self.sdo_timeout)
+        node.sdo.read_response = self._waiting_reader(node.sdo.read_response)
         network.add_node(node)
         self._network, self._node = network, node
+
+    def _waiting_reader(self, read_response):
+        """Return canopen's ``read_response`` waiting up to sdo_timeout, or until abandon()."""
+        def read():
+            deadline = time.monotonic() + self.sdo_timeout
+            while True:
+                try:
+                    return read_response()
+                except SdoCommunicationError:
+                    if self.abandon() or time.monotonic() >= deadline:
+                        raise
+        return read
 
     def detach(self):
         self.bus = self._network = self._node = None

@@ -28,8 +28,12 @@ Faults go to ``/diagnostics`` (status ``musculo_ros/encoder``) and the
 log, and none is a crash: no frame for ``encoder.timeout`` s is an ERROR
 (and no joint state goes out, a stale angle is never republished);
 malformed and unexpected frames are counted and ignored, error frames
-counted; a bus that goes away is closed and reopened with back-off, and
-an encoder that reboots is started again. The ``zero`` service
+counted; a bus that goes away (an adapter unplugged, a socketcand server
+gone) is closed and reopened with back-off, and an encoder that reboots
+is started again. Bus settings that can never work (an interface python-can
+does not know, options it refuses) are no fault but bad input: they end
+the node at start-up with one line naming ``can.interface`` or
+``can.options``, and exit status 2. The ``zero`` service
 (``std_srvs/Trigger``) makes the current position read
 ``encoder.zero_reference``.
 """
@@ -48,7 +52,7 @@ from musculo_ros.core.encoder import (EncoderScaling, FrameWatch, LinkState, Unw
                                       VelocityEstimator)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.monitor_rules import Level
-from musculo_ros.nodes import topics
+from musculo_ros.nodes import shutdown, topics
 from musculo_ros.nodes.node_support import declare_parameters, run, updated_values
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -85,6 +89,8 @@ class EncoderDriver(LifecycleNode):
         values = declare_parameters(self, self._specs, LIVE_PARAMETERS)
         self._values = values
         self._protocol = make_protocol(values)
+        # A stop during the start-up SDO transfers must not wait for their time-outs.
+        self._protocol.abandon = shutdown.requested
         self._can_ids = frozenset(self._protocol.can_ids())
         self._scaling = scaling_of(values)
         self._bus_arguments = (values['can.interface'], values['can.channel'],
