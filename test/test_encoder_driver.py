@@ -719,3 +719,16 @@ def test_a_socketcand_server_that_goes_and_comes_back_is_reconnected(in_process)
         assert node.status_values()['state'] == 'ok'
     finally:
         server.stop()
+
+
+def test_a_configure_through_the_service_on_refused_settings_fails_naming_them(
+        in_process, bus_channel, capfd):
+    def refuses(interface, channel_name, bitrate, options, can_ids):
+        raise InvalidParameter('can.options', 'the slcan interface refuses the options '
+                                              'bitrate=7: Invalid bitrate')
+    node = driver(in_process, bus_channel[0], autostart=False, bus_factory=refuses)
+    state, transition = _lifecycle(in_process, in_process.probe())
+    assert not transition(Transition.TRANSITION_CONFIGURE)
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert not node.stop_requested  # not at start-up: the transition fails, the node stays
+    assert 'can.options: the slcan interface refuses' in capfd.readouterr().err
