@@ -206,3 +206,29 @@ def test_a_signal_after_the_work_is_done_leaves_the_exit_status_alone(tmp_path):
                           timeout=60, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert done.stdout == 'still here\n'
+
+
+@pytest.mark.parametrize('name,arguments,message', [
+    ('recorder', {'topics': []}, 'topics: must be a non-empty list of non-empty strings, got []'),
+    ('sim_rig', {'initial_tensions': []},
+     'initial_tensions: must be 2 finite, non-negative numbers in N, got []'),
+    ('commander', {'theta_d': []}, 'theta_d: must be of type double, got []'),
+    ('stability_monitor', {'tolerance': []}, 'tolerance: must be of type double, got []'),
+    ('encoder_driver', {'encoder__node_id': []}, 'encoder.node_id: must be of type integer, got []'),
+])
+def test_an_empty_array_parameter_ends_the_node_with_one_line(tmp_path, name, arguments,
+                                                              message):
+    # rcl passes `-p name:=[]` on without a type: an array or not, it is refused by name.
+    node = NodeProcess(name, ros_arguments(**arguments), log_dir=tmp_path)
+    assert _wait_for_exit(node.process) == 2
+    output = node.output()
+    assert output.strip() == f'{name}: error: {message}', output
+
+
+def test_an_empty_array_in_a_parameter_file_ends_the_node_with_one_line(tmp_path):
+    path = tmp_path / 'case.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    topics: []\n')
+    node = NodeProcess('recorder', ['--ros-args', '--params-file', str(path)], log_dir=tmp_path)
+    assert _wait_for_exit(node.process) == 2
+    assert node.output().strip() == ('recorder: error: topics: must be a non-empty list of '
+                                     'non-empty strings, got []'), node.output()

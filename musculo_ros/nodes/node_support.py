@@ -27,6 +27,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 # Longest a stop request waits for the spin loop (s).
@@ -91,8 +92,16 @@ def declare_parameters(node, specs, live=()):
                                               f'{unit}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
-        values[spec.name] = (spec.kind(parameter.value) if spec.kind in (list, tuple)
-                             else parameter.value)
+        if parameter.type_ == Parameter.Type.NOT_SET:
+            # rcl gives an empty list (-p name:=[], `name: []` in a file) no
+            # type, so the declaration holds no value: refuse it as given.
+            if spec.kind not in (list, tuple):
+                raise InvalidParameter(spec.name, f'must be of type {_TYPE_NAMES[spec.kind]}, '
+                                                  f'got []')
+            values[spec.name] = spec.kind()  # check_value says what the array must hold
+        else:
+            values[spec.name] = (spec.kind(parameter.value) if spec.kind in (list, tuple)
+                                 else parameter.value)
     for spec in specs:
         check_value(spec, values[spec.name])
     check_known_parameters(node)
