@@ -214,7 +214,8 @@ def test_a_signal_after_the_work_is_done_leaves_the_exit_status_alone(tmp_path):
      'initial_tensions: must be 2 finite, non-negative numbers in N, got []'),
     ('commander', {'theta_d': []}, 'theta_d: must be of type double, got []'),
     ('stability_monitor', {'tolerance': []}, 'tolerance: must be of type double, got []'),
-    ('encoder_driver', {'encoder__node_id': []}, 'encoder.node_id: must be of type integer, got []'),
+    ('encoder_driver', {'encoder__node_id': []},
+     'encoder.node_id: must be of type integer, got []'),
 ])
 def test_an_empty_array_parameter_ends_the_node_with_one_line(tmp_path, name, arguments,
                                                               message):
