@@ -1,10 +1,12 @@
 """``analyze_bag``: the command line, its outputs, the written parameter file, bad input."""
 
+import dataclasses
 import json
 import subprocess
 
 from conftest import executable
 from musculo_ros.core.config import config_from_file, load_parameter_file
+from musculo_ros.core.convergence import RestingPlace
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import commanded_tensions, joint_torque
 from musculo_ros.tools import analyze_bag
@@ -165,3 +167,17 @@ def test_the_installed_executable(rig_bag, config_dir, tmp_path):
     assert broken.returncode == 2
     assert broken.stderr.strip() == f'analyze_bag: error: {tmp_path / "nothing"}: ' \
                                     'no such file or directory'
+
+
+@pytest.mark.parametrize('place, words', [(RestingPlace.THETA_D, 'resting at theta_d'),
+                                          (RestingPlace.JOINT_LIMIT, 'resting at a joint limit'),
+                                          (RestingPlace.ELSEWHERE,
+                                           'resting away from any equilibrium')])
+def test_the_summary_says_in_words_where_the_link_rests(rig_bag, config_dir, place, words):
+    analysis = analyze_bag.analyse_bag(rig_bag, params_file=config_dir / 'paper_rig_stable.yaml')
+    assert analysis.at_rest and analysis.ended_at is RestingPlace.THETA_D
+    # The place of another run, in the summary of this one: 'resting at elsewhere' was the
+    # value put in a sentence.
+    summary = analyze_bag.format_summary(dataclasses.replace(analysis, ended_at=place))
+    (verdict,) = [line for line in summary.splitlines() if line.lstrip().startswith('verdict')]
+    assert verdict.split(' (prediction')[0].endswith(f'converged, {words}'), verdict

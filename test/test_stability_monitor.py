@@ -4,7 +4,7 @@ import math
 
 from conftest import Inbox
 from musculo_ros.core.dynamics import PenalisedRig
-from musculo_ros.core.model import internal_force
+from musculo_ros.core.model import commanded_tensions, internal_force
 from musculo_ros.core.monitor_rules import status_of_session, text
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.stability_monitor import StabilityMonitor
@@ -126,3 +126,19 @@ def test_malformed_joint_states_are_dropped_and_the_monitor_goes_on(in_process, 
     output = capfd.readouterr().err
     assert 'dropped a joint state: position: 0 values' in output
     assert output.count('dropped a joint state') < len(bad)  # throttled
+
+
+def test_a_divergence_is_logged_with_where_the_link_rests(in_process, paper_config, capfd):
+    config = paper_config('paper_sim_unstable')
+    feeder = Feeder(in_process, **_rig_parameters(config))
+    tensions = commanded_tensions(config.geometry, config.theta_d,
+                                  config.control.muscle1_tension, config.control.max_tension)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    feeder.play(rig, 0, 50)
+    rig.set_tensions(tensions, at_time=0.495)
+    feeder.command(config.theta_d, tensions)
+    feeder.play(rig, 50, 3000)  # 30 s of the rig: it comes to rest on its lower limit
+    assert feeder.spin_until_values(lambda v: v['state'] == 'diverged')
+    (line,) = [line for line in capfd.readouterr().err.splitlines() if '-> diverged' in line]
+    # Where it rests, said in words ('resting at elsewhere' was the bare value).
+    assert line.endswith(' rad, at a joint limit'), line

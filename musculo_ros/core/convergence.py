@@ -61,6 +61,19 @@ class RestingPlace(str, enum.Enum):
     def __str__(self):
         return self.value
 
+    @property
+    def phrase(self):
+        """Say where, to follow 'resting' in a sentence: 'at a joint limit'."""
+        return _RESTING_PHRASES[self]
+
+
+# The values name the places in the status and the JSON; these say them in prose.
+_RESTING_PHRASES = {RestingPlace.UNKNOWN: 'at an angle not known',
+                    RestingPlace.THETA_D: 'at theta_d',
+                    RestingPlace.JOINT_LIMIT: 'at a joint limit',
+                    RestingPlace.EQUILIBRIUM: 'at another equilibrium',
+                    RestingPlace.ELSEWHERE: 'away from any equilibrium'}
+
 
 # A link at rest within this distance of an equilibrium other than theta_d
 # (rad, at least; or ten tolerances) has settled there.

@@ -148,7 +148,8 @@ class StabilityMonitor(Node):
         if after is RunState.CONVERGED:
             detail = f' after {tracker.settling_time:.3f} s (from the {tracker.settling_from})'
         elif after is RunState.DIVERGED:
-            detail = f': resting at {tracker.theta:+.6f} rad ({tracker.resting_place()})'
+            detail = (f': resting at {tracker.theta:+.6f} rad, '
+                      f'{tracker.resting_place().phrase}')
         elif after is RunState.STALE:
             detail = f': no joint state for {self._stale_timeout:g} s'
         self.get_logger().info(f'run {tracker.run}: {before} -> {after}{detail}')

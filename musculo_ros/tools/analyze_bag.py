@@ -18,7 +18,6 @@ parameter file with the fitted values. Exit status 0 on a report
 The Python API for the demo: :func:`analyse_bag` and :func:`format_table`.
 """
 
-import argparse
 import json
 import math
 import os
@@ -29,6 +28,7 @@ from musculo_ros.core.config import config_from_file, config_from_parameters, \
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.run_analysis import (analyse_recording, FIT_UNITS, FitParameter,
                                            fitted_dynamics, MonitorSettings, parse_fit_names)
+from musculo_ros.tools.arguments import OneLineParser
 from musculo_ros.tools.bags import read_run
 import yaml
 
@@ -168,7 +168,7 @@ def write_figures(directory, analysis):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG, description='Measure a recorded run of the rig (rosbag2, sqlite3 or mcap), '
                                'compare it with eq:peq, and fit inertia and viscosity.')
     parser.add_argument('bag', metavar='BAG', help='the bag: a directory with metadata.yaml, '
@@ -254,7 +254,7 @@ def format_summary(analysis):
         f'(|theta - theta_d| < {a.monitor.tolerance:g} rad for {a.monitor.settle_window:g} s)',
         f'  overshoot    {a.overshoot:.4g} rad ({_number(a.overshoot_percent, 3)} % of the step)',
         f'  verdict      {a.verdict.value}'
-        + (f', resting at {a.ended_at.value}' if a.at_rest else '')
+        + (f', resting {a.ended_at.phrase}' if a.at_rest else '')
         + ('' if a.consistent else ', CONTRADICTING the prediction')
         + f' (prediction: {a.prediction})',
         f"  theory       P''(theta_d) = {stability.stiffness:+.5g} N m/rad "

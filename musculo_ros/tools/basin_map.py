@@ -23,7 +23,6 @@ paper's remark that theta^epsilon converges to the solution of an
 obstacle problem as epsilon -> 0.
 """
 
-import argparse
 import dataclasses
 import json
 import math
@@ -36,6 +35,7 @@ from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions
 from musculo_ros.core.penalty_limit import epsilon_study
 from musculo_ros.core.stability import analyse
+from musculo_ros.tools.arguments import OneLineParser
 import numpy as np
 
 _COLOURS = {EndClass.THETA_D: '#4c9f70', EndClass.OTHER_EQUILIBRIUM: '#e0a458',
@@ -46,7 +46,7 @@ _LABELS = {EndClass.THETA_D: r'reaches $\theta_d$', EndClass.OTHER_EQUILIBRIUM:
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='basin_map', description='Simulated basin of theta_d in the phase plane.')
     parser.add_argument('--params-file', required=True, help='ROS 2 parameter file of the case')
     parser.add_argument('--theta-d', type=float, default=None, metavar='RAD',

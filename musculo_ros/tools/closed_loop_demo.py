@@ -18,7 +18,6 @@ line naming it, before anything starts), 130 or 143 when stopped by
 SIGINT or SIGTERM (the nodes are stopped first).
 """
 
-import argparse
 import math
 import os
 import pathlib
@@ -28,13 +27,14 @@ import sys
 from ament_index_python.packages import get_package_share_directory
 from musculo_ros.core.config import config_from_file, SIM_RIG_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.tools.arguments import OneLineParser
 
 CASES = ('paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')
 _SPECS = {spec.name: spec for spec in SIM_RIG_PARAMETERS}
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog='closed_loop_demo', description=__doc__.split('\n')[1])
+    parser = OneLineParser(prog='closed_loop_demo', description=__doc__.split('\n')[1])
     parser.add_argument('cases', nargs='*', help='parameter files (default: the paper cases)')
     parser.add_argument('--real-time-factor', type=float, default=5.0,
                         help='simulated seconds per wall second (default 5)')

@@ -29,7 +29,6 @@ no global state left behind. Units: theta in rad (degrees on the
 secondary axis), t in s, P in mJ, the rig in mm.
 """
 
-import argparse
 import json
 import math
 import os
@@ -48,6 +47,7 @@ from musculo_ros.core.model import commanded_tensions, potential
 from musculo_ros.core.rig_layout import rig_layout
 from musculo_ros.core.stability import equilibria as find_equilibria
 from musculo_ros.core.stability import resolve_theta0, theorem_interval as guaranteed_interval
+from musculo_ros.tools.arguments import OneLineParser
 import numpy as np
 
 DPI = 300
@@ -387,7 +387,7 @@ def paper_case_figures(out_dir, config, name='case', t_end=10.0, sample_period=1
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='python -m musculo_ros.tools.figures',
         description="The paper's figures (rig, potential P(theta), motion theta(t)) of a "
                     'parameter file, as PNGs.')

@@ -18,7 +18,6 @@ theta_d intervals for every swept value. Exit status 0, or 2 with one
 line on bad input.
 """
 
-import argparse
 import json
 import sys
 import time
@@ -27,6 +26,7 @@ from musculo_ros.core.config import config_from_file
 from musculo_ros.core.design_map import (check_sweep, design_map, joint_range_angles, Region,
                                          runs)
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.tools.arguments import OneLineParser
 import numpy as np
 
 _COLOURS = {Region.INVALID_GEOMETRY: '#ffffff', Region.TENSION_NOT_POSITIVE: '#8c8c8c',
@@ -47,7 +47,7 @@ MAX_GRID = 2000
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='stability_map',
         description='Stability of theta_d across the joint range against a swept geometry '
                     "parameter: the paper's thm:sc, the exact criterion P''(theta_d) > 0, and "

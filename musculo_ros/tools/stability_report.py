@@ -8,7 +8,6 @@ report (whatever its verdict), 2 on bad input, with one line naming the
 parameter.
 """
 
-import argparse
 import json
 import math
 import sys
@@ -17,13 +16,14 @@ from musculo_ros.core.config import config_from_file
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import SEGMENTS
 from musculo_ros.core.stability import analyse
+from musculo_ros.tools.arguments import OneLineParser
 import numpy as np
 
 _LEMMA_OF_MUSCLE = {1: 'lem:1', 2: 'lem:2'}
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='stability_report',
         description="Stability of theta_d for the musculo_ros rig: the paper's sufficient "
                     "condition (thm:sc), the exact criterion P''(theta_d) > 0, equilibria "
