@@ -102,8 +102,9 @@ def test_a_truncated_mcap_file(tmp_path):
     bag = write(tmp_path / 'bag', 'mcap')
     storage_file = next(bag.glob('*.mcap'))
     data = storage_file.read_bytes()
-    storage_file.write_bytes(data[:len(data) // 2])
-    assert 'cannot be read' in error_of(bag)
+    storage_file.write_bytes(data[:len(data) // 2])  # inside its one chunk
+    assert error_of(bag).endswith(': the recording was cut short (the mcap file ends early) '
+                                  'and holds no complete chunk: no message can be read')
 
 
 def test_a_garbled_sqlite_database(tmp_path):
@@ -204,12 +205,15 @@ def test_an_mcap_file_cut_inside_a_chunk_is_read_up_to_the_cut(tmp_path):
     assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early: ')
 
 
-def test_a_cut_too_early_to_hold_a_joint_state_is_an_error(tmp_path):
+def test_a_cut_before_the_first_chunk_says_the_recording_was_cut_short(tmp_path):
+    # What a recorder killed before its first chunk reached the disk leaves.
     bag = write(tmp_path / 'bag', 'mcap')
     (bag / 'metadata.yaml').unlink()
     storage_file = next(bag.glob('*.mcap'))
     storage_file.write_bytes(storage_file.read_bytes()[:200])
-    assert 'cannot be read as a rosbag2 bag' in error_of(bag)
+    assert error_of(bag) == (f'{bag}: the recording was cut short (no metadata.yaml, the '
+                             'mcap file ends early) and holds no complete chunk: no message '
+                             'can be read')
 
 
 def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp_path,
@@ -219,11 +223,14 @@ def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp
     assert observer.spin_until(lambda: observer.recorder_status is not None, DEADLINE)
     sim = NodeProcess('sim_rig', ros_arguments(config_dir / 'paper_sim_stable.yaml',
                                                rate=1000.0), tmp_path)
-    storage_file = tmp_path / 'bag' / 'bag.mcap'
     try:
-        # A chunk on the disk: the file grows past its header only by whole chunks.
-        assert observer.spin_until(lambda: storage_file.stat().st_size > 2**20, 6 * DEADLINE)
+        # Some chunks on the disk, as the recorder says; far fewer joint states
+        # than fill the 1 MiB chunk that rosbags alone would wait for.
+        assert observer.spin_until(
+            lambda: int((observer.recorder_status or {}).get('on file /joint_states', 0))
+            >= 1000, 6 * DEADLINE)
         recorder.process.kill()
+        said_on_file = int(observer.recorder_status['on file /joint_states'])
         assert recorder.stop() == -signal.SIGKILL
         seen = list(observer.trajectory)
     finally:
@@ -233,7 +240,9 @@ def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp
     recording = read_run(tmp_path / 'bag')
     assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early: ')
     recorded = list(zip(recording.t, recording.theta, recording.omega))
-    assert len(recorded) > 0
+    # All that the recorder said had reached the file before the kill is there:
+    # it lost at most what came in since its last flush (FLUSH_PERIOD).
+    assert len(recorded) >= said_on_file > 0
     assert np.all(np.diff(recording.t) > 0.0)  # in order, each sample once
     assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))
     # Each sample is one sim_rig sent, as the test subscriber heard it, from the

@@ -8,6 +8,7 @@ SIGINT in the middle of a run.
 """
 
 import random
+import re
 import resource
 import signal
 import subprocess
@@ -284,8 +285,8 @@ def test_a_stop_at_any_moment_leaves_no_bag_or_a_readable_one(tmp_path, sig):
             assert (tmp_path / f'bag{index}' / 'metadata.yaml').is_file()
 
 
-# Room for the bag's first chunk (1 MiB) and not its second: a disk that fills.
-FILE_SIZE_LIMIT = 3 * 2**19
+# Room for a few of the bag's chunks (one a second): a disk that fills.
+FILE_SIZE_LIMIT = 256 * 1024
 
 
 def _limit_file_size():
@@ -316,8 +317,17 @@ def test_a_bag_that_cannot_be_written_ends_the_recorder_by_itself(observer, tmp_
     assert len(errors) == 1, output
     assert f'output: cannot write the bag {tmp_path / "bag"}: File too large' in errors[0]
     assert 'Traceback' not in output
-    # What reached the file before the limit is the run up to there.
+    # What reached the file before the limit is the run up to there, counted
+    # as the bag holds it, and what was lost is said.
     recording = read_run(tmp_path / 'bag')
     assert len(recording.t) > 0
+    last = output.strip().splitlines()[-1]
+    # The per-topic counts come before the first '; ', the lost ones after it.
+    held = re.search(r'\]: recorded \d+ messages into [^;]*/joint_states (\d+)[,;]', last)
+    assert held and int(held.group(1)) == len(recording.t), last
+    assert re.search(r'; lost, received but not on the file: [^;]*/joint_states [1-9]', last)
+    with AnyReader([tmp_path / 'bag'], default_typestore=TYPESTORE) as reader:
+        (joint_states,) = [c for c in reader.connections if c.topic == '/joint_states']
+        assert joint_states.msgcount == len(recording.t)  # metadata.yaml says so too
     assert np.all(np.diff(recording.t) > 0.0)
     assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))

@@ -1,12 +1,16 @@
 """The recorder's decisions and its bag writer, without ROS: QoS rules, bags read back."""
 
 import datetime
+import pathlib
+import sqlite3
 import subprocess
 import sys
 
+from musculo_ros.core import recording
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.recording import BagWriter, default_output, INFINITE, qos_time, refuses
 from musculo_ros.core.recording import requested_qos, Storage
+from musculo_ros.tools.bags import read_run
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
@@ -55,33 +59,109 @@ def test_durations_convert_with_jazzys_infinity():
     assert qos_time(2**63 - 1) == INFINITE == (9223372036, 854775807)
 
 
-# Fill a bag in a process whose files may not grow beyond a limit (a full disk).
+# Fill a bag in a process whose files may not grow beyond a limit (a full disk),
+# on a clock that flushes every 100 messages; say what the bag holds and lost.
 _LIMITED = """
 import resource, sys
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.recording import BagWriter
+from test_recording import _joint_state
 resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
-bag = BagWriter(sys.argv[1], sys.argv[2])
+ticks = iter(range(10**6))
+bag = BagWriter(sys.argv[1], sys.argv[2], flush_period=100, clock=lambda: next(ticks))
 bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
 try:
     for k in range(20000):
-        bag.write('/joint_states', k, bytes(200))
+        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
     bag.close()
 except InvalidParameter as error:
     print('write' if not bag.closed else 'close', error)
+bag.close()
+print(bag.counts()[0].count, sum(item.count for item in bag.lost()))
 """
 
 
 @pytest.mark.parametrize('storage', list(Storage))
-def test_a_bag_that_cannot_grow_fails_with_one_error_naming_it(tmp_path, storage):
+def test_a_bag_that_cannot_grow_keeps_and_counts_what_reached_the_file(tmp_path, storage):
     done = subprocess.run([sys.executable, '-c', _LIMITED, str(tmp_path / 'bag'), storage],
-                          capture_output=True, text=True, timeout=120, cwd='/')
+                          capture_output=True, text=True, timeout=120,
+                          cwd=pathlib.Path(__file__).parent)
     assert done.returncode == 0, done.stderr
-    where, text = done.stdout.strip().split(' ', 1)
+    failure, counts = done.stdout.strip().splitlines()
+    where, text = failure.split(' ', 1)
     assert where in ('write', 'close')
     # The reason as the storage gives it: EFBIG, or sqlite's own words for it.
     reason = {Storage.MCAP: 'File too large', Storage.SQLITE3: 'disk I/O error'}[storage]
     assert text == f'output: cannot write the bag {tmp_path / "bag"}: {reason}'
+    held, lost = map(int, counts.split())
+    assert held > 0 and lost > 0
+    # The bag is finished with what reached the file, and says so.
+    recording = read_run(tmp_path / 'bag')
+    assert len(recording.t) == held
+    assert np.array_equal(recording.theta, 0.01 * np.arange(held))
+    metadata = (tmp_path / 'bag' / 'metadata.yaml').read_text()
+    assert f'message_count: {held}\n' in metadata
+
+
+def test_what_is_written_reaches_the_file_within_the_flush_period(tmp_path):
+    now = [0.0]
+    bag = BagWriter(tmp_path / 'bag', Storage.MCAP, flush_period=1.0, clock=lambda: now[0])
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    # 2.5 s at 1 kHz on the writer's clock: some 250 KiB, a quarter of a 1 MiB chunk.
+    for k in range(2500):
+        now[0] = 0.001 * k
+        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+        if k == 1999:
+            # Read by another reader while the writer still writes, as after a kill.
+            cut = read_run(tmp_path / 'bag')
+            assert cut.recovered.startswith('no metadata.yaml, the mcap file ends early')
+            assert 1000 <= len(cut.t) <= 2000
+            assert np.array_equal(cut.theta, 0.01 * np.arange(len(cut.t)))
+    assert [item.count for item in bag.counts(on_file=True)] == [2001]
+    bag.close()
+    assert len(read_run(tmp_path / 'bag').t) == 2500
+
+
+def test_a_sqlite3_bag_is_committed_within_the_flush_period(tmp_path):
+    now = [0.0]
+    bag = BagWriter(tmp_path / 'bag', Storage.SQLITE3, flush_period=1.0, clock=lambda: now[0])
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    for k in range(1500):
+        now[0] = 0.001 * k
+        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+    # Read by another connection while the writer still holds the database.
+    committed = read_run(tmp_path / 'bag' / 'bag.db3')
+    assert len(committed.t) == 1001
+    bag.close()
+
+
+def test_a_rival_that_claims_the_path_first_gets_one_refusal(tmp_path, monkeypatch):
+    # The window between the check and the claim: a second recorder started at
+    # once on the same output (or on the default name, in the same second).
+    real = recording.get_typestore
+
+    def rival_claims_it(store):
+        (tmp_path / 'bag').mkdir()
+        return real(store)
+    monkeypatch.setattr(recording, 'get_typestore', rival_claims_it)
+    with pytest.raises(InvalidParameter, match=r'^output: .*bag exists; a bag is never '
+                                               r'overwritten'):
+        BagWriter(tmp_path / 'bag')
+    assert list((tmp_path / 'bag').iterdir()) == []
+
+
+@pytest.mark.parametrize('storage', list(Storage))
+def test_the_bag_names_the_ros_distribution_as_rosbag2_does(tmp_path, storage):
+    bag = BagWriter(tmp_path / 'bag', storage)
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    bag.write('/joint_states', 1, _joint_state(0, 0.0))
+    bag.close()
+    metadata = (tmp_path / 'bag' / 'metadata.yaml').read_text()
+    assert '\n  ros_distro: jazzy\n' in metadata and 'rosbags' not in metadata
+    if storage is Storage.SQLITE3:
+        with sqlite3.connect(tmp_path / 'bag' / 'bag.db3') as connection:
+            assert connection.execute('SELECT ros_distro FROM schema').fetchall() == [
+                ('jazzy',)]
 
 
 def test_the_default_name_is_that_of_ros2_bag_record():

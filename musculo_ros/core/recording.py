@@ -12,17 +12,23 @@ in process:
   again (:func:`refuses`): when some publisher cannot serve it;
 - and :class:`BagWriter`, a rosbag2 bag (mcap or sqlite3, format version
   9, the one Jazzy writes) of already serialised messages with the Jazzy
-  message definitions, which refuses to overwrite anything, and which
-  commits a sqlite3 bag every :data:`FLUSH_PERIOD`.
+  message definitions, which refuses to overwrite anything, puts what it
+  was given on the file at least every :data:`FLUSH_PERIOD` (a killed
+  recorder loses at most that), and on a write failure keeps, counts and
+  describes what reached the file.
 
 QoS values are those of :mod:`rosbags.interfaces`, whose enumerations carry
 rmw's numbers, so that the recorded ``offered_qos_profiles`` are what
 ``ros2 bag play`` reads back.
 """
 
+import collections
+import contextlib
 from dataclasses import dataclass
 import datetime
 import enum
+import io
+import os
 import pathlib
 import sqlite3
 import time
@@ -32,10 +38,13 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
+from rosbags.rosbag2.storage_mcap import PendingChunk
 from rosbags.typesys import get_typestore, Stores
 
-# The rosbag2 bag format version of ROS 2 Jazzy.
+# The rosbag2 bag format version of ROS 2 Jazzy, and the distribution that
+# rosbag2 names in metadata.yaml (rosbags would write its own name there).
 BAG_VERSION = 9
+ROS_DISTRO = 'jazzy'
 # An infinite duration (a deadline, lifespan or lease never set) as Jazzy's rmw
 # reports it and rosbag2 writes it: the largest int64 of nanoseconds.
 _INFINITE_NS = 2**63 - 1
@@ -108,20 +117,34 @@ class TopicCount:
     count: int
 
 
+_STORAGE_ERRORS = (OSError, WriterError, sqlite3.Error)
+
+
 class BagWriter:
     """
     A rosbag2 bag being written: serialised messages with the Jazzy definitions.
 
     ``path`` must not exist: a bag is never overwritten, nor written into a
     directory that holds something else (:class:`InvalidParameter` naming
-    ``parameter``). Topics are added once, with the QoS their publishers
-    offered; :meth:`close` finishes the bag (the mcap summary, the sqlite3
-    commit, ``metadata.yaml``) and may be called again.
+    ``parameter``). The bag's directory is claimed atomically (one
+    ``mkdir``), so of two writers started at once on one path, one gets it
+    and the other that refusal. Topics are added once, with the QoS their
+    publishers offered; :meth:`close` finishes the bag (the mcap summary,
+    the sqlite3 commit, ``metadata.yaml``) and may be called again.
 
-    A sqlite3 bag is committed at the first write ``flush_period`` seconds
-    (on ``clock``) after the last commit, and at every :meth:`flush_if_due`
-    then: without it, rosbags writes the whole bag in one transaction, which
-    a killed recorder loses and whose commit at the close grows with the bag.
+    What was written reaches the file at the first write ``flush_period``
+    seconds (on ``clock``) after the last time, and at any
+    :meth:`flush_if_due` then: an mcap bag closes its chunk (rosbags would
+    wait for 1 MiB of them, some 9000 joint states), a sqlite3 bag commits
+    (rosbags would commit once, at the close). So a killed writer loses at
+    most that period, and closing has at most that much left to do.
+
+    A write that fails (a full disk, a file size limit) raises
+    :class:`InvalidParameter`; the bag then holds what had reached the file,
+    and :meth:`close` finishes it with that: the mcap file cut back to its
+    last whole chunk, ``metadata.yaml`` (and the mcap summary, if there is
+    room) counting what it holds. :meth:`counts` and :meth:`lost` say what
+    the bag holds and what never reached it.
     """
 
     def __init__(self, path, storage=Storage.MCAP, parameter='output',
@@ -129,26 +152,43 @@ class BagWriter:
         self.path = pathlib.Path(path)
         self.storage = Storage(storage)
         self._parameter = parameter
+        taken = InvalidParameter(parameter, f'{self.path} exists; a bag is never '
+                                            'overwritten (choose another output)')
         if self.path.exists():
-            raise InvalidParameter(parameter, f'{self.path} exists; a bag is never '
-                                              'overwritten (choose another output)')
+            raise taken
         if not self.path.parent.is_dir():
             raise InvalidParameter(parameter, f'{self.path.parent} is not a directory')
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
-        self._writer = Writer(self.path, version=BAG_VERSION,
-                              storage_plugin=_PLUGINS[self.storage])
         try:
+            # rosbags refuses an existing path (WriterError) here, and claims
+            # the directory with one mkdir in open(): a rival that claimed it
+            # since the check above gets one of those two.
+            self._writer = Writer(self.path, version=BAG_VERSION,
+                                  storage_plugin=_PLUGINS[self.storage])
             self._writer.open()
-        except (OSError, WriterError) as error:
+        except WriterError:
+            raise taken from None
+        except OSError as error:
             raise InvalidParameter(parameter, f'cannot create the bag {self.path}: '
                                               f'{error}') from None
+        if self.storage is Storage.SQLITE3:
+            self._writer.storage.cursor.execute('UPDATE schema SET ros_distro = ?',
+                                                (ROS_DISTRO,))
         self._connections = {}
         self._counts = {}
         self._types = {}
+        # What is on the file for sure: the counts, the message times, and in
+        # mcap the end of the last whole chunk and how many chunks it holds.
+        self._on_file = {}
+        self._span = self._on_file_span = (2**63 - 1, 0)  # first and last message time
+        self._good_end = self._good_chunks = 0
         self._flush_period = flush_period
         self._clock = clock
         self._flushed_at = clock()
+        self.failed = False
         self.closed = False
+        if self.storage is Storage.MCAP:
+            self._good_end = self._flush_mcap_file()
 
     def knows(self, message_type):
         """Return whether the Jazzy typestore defines ``message_type`` (``pkg/msg/Name``)."""
@@ -166,7 +206,7 @@ class BagWriter:
         self._connections[topic] = self._writer.add_connection(
             topic, message_type, typestore=self._typestore,
             offered_qos_profiles=list(offered_qos))
-        self._counts[topic] = 0
+        self._counts[topic] = self._on_file[topic] = 0
         self._types[topic] = message_type
 
     def write(self, topic, timestamp_ns, data):
@@ -176,11 +216,13 @@ class BagWriter:
         A failure to write (a full disk, a file size limit) raises
         :class:`InvalidParameter` naming ``output`` and the bag.
         """
-        try:
-            self._writer.write(self._connections[topic], timestamp_ns, data)
-        except (OSError, WriterError, sqlite3.Error) as error:
-            raise self._failure(error) from None
+        self._guard(lambda: self._writer.write(self._connections[topic], timestamp_ns, data))
         self._counts[topic] += 1
+        self._span = (min(self._span[0], timestamp_ns), max(self._span[1], timestamp_ns))
+        if (self.storage is Storage.MCAP
+                and len(self._writer.storage.chunks) != self._good_chunks):
+            # rosbags closed a chunk of 1 MiB: everything written is in it.
+            self._guard(self._reached_file)
         self.flush_if_due()
 
     def flush_if_due(self):
@@ -190,39 +232,136 @@ class BagWriter:
         Raises :class:`InvalidParameter` as :meth:`write` does.
         """
         now = self._clock()
-        if self.closed or now - self._flushed_at < self._flush_period:
+        if self.closed or self.failed or now - self._flushed_at < self._flush_period:
             return
         self._flushed_at = now
+        if self._counts == self._on_file:
+            return
+        if self.storage is Storage.SQLITE3:
+            self._guard(self._writer.storage.conn.commit)
+            self._reached_file()
+        else:
+            self._guard(self._writer.storage.close_chunk)
+            self._guard(self._reached_file)
+
+    def _reached_file(self):
+        if self.storage is Storage.MCAP:
+            self._good_end = self._flush_mcap_file()
+            self._good_chunks = len(self._writer.storage.chunks)
+        self._on_file, self._on_file_span = dict(self._counts), self._span
+
+    def _flush_mcap_file(self):
+        self._writer.storage.bio.flush()
+        return self._writer.storage.bio.tell()
+
+    def _guard(self, action):
+        if self.failed:
+            raise InvalidParameter(self._parameter, f'the bag {self.path} failed before')
         try:
-            if self.storage is Storage.SQLITE3:
-                self._writer.storage.conn.commit()
-        except (OSError, sqlite3.Error) as error:
+            action()
+        except _STORAGE_ERRORS as error:
+            self.failed = True
             raise self._failure(error) from None
 
     def _failure(self, error):
         reason = getattr(error, 'strerror', None) or ' '.join(str(error).split())
         return InvalidParameter(self._parameter, f'cannot write the bag {self.path}: {reason}')
 
-    def counts(self):
-        """Return a :class:`TopicCount` for every topic added, in the order added."""
-        return [TopicCount(topic, self._types[topic], count)
-                for topic, count in self._counts.items()]
+    def counts(self, on_file=False):
+        """
+        Return a :class:`TopicCount` for every topic added, in the order added.
+
+        With ``on_file``, or after a failure, only what has reached the file
+        (what a killed writer leaves; what a failed bag holds).
+        """
+        counts = self._on_file if on_file or self.failed else self._counts
+        return [TopicCount(topic, self._types[topic], counts[topic]) for topic in self._counts]
+
+    def lost(self):
+        """Return a :class:`TopicCount` of what was written but never reached the file."""
+        if not self.failed:
+            return []
+        return [TopicCount(topic, self._types[topic], count - self._on_file[topic])
+                for topic, count in self._counts.items() if count > self._on_file[topic]]
 
     def close(self):
         """
         Finish the bag so that any rosbag2 reader can open it.
 
-        If that fails, the storage is closed as it stands (what reached the
-        file stays there) and :class:`InvalidParameter` says why.
+        After a failed write it is finished with what reached the file. If
+        finishing fails, the storage is closed as it stands (what reached
+        the file stays there) and :class:`InvalidParameter` says why.
         """
         if self.closed:
             return
         self.closed = True
-        try:
-            self._writer.close()
-        except (OSError, WriterError, sqlite3.Error) as error:
+        failure = None
+        if not self.failed:
             try:
-                self._writer.abort()
-            except (OSError, WriterError, sqlite3.Error):
-                pass  # the first failure is the one worth reporting
-            raise self._failure(error) from None
+                self._writer.close()
+                self._name_the_distribution()
+                return
+            except _STORAGE_ERRORS as error:
+                self.failed, failure = True, error
+        try:
+            self._finish_what_reached_the_file()
+        except _STORAGE_ERRORS as error:
+            failure = failure or error
+        if failure is not None:
+            raise self._failure(failure) from None
+
+    def _finish_what_reached_the_file(self):
+        writer, storage = self._writer, self._writer.storage
+        if self.storage is Storage.MCAP:
+            with contextlib.suppress(OSError):
+                storage.bio.close()  # what it still buffers was lost with the write
+            # Back to the end of the last whole chunk, then the summary after it.
+            os.truncate(storage.path, self._good_end)
+            storage.bio = open(storage.path, 'r+b')
+            storage.bio.seek(self._good_end)
+            del storage.chunks[self._good_chunks:]
+            storage.chunk = PendingChunk(2**63 - 1, 0, io.BytesIO(),
+                                         collections.defaultdict(list))
+        else:
+            with contextlib.suppress(sqlite3.Error):
+                storage.conn.rollback()
+        by_id = {self._connections[topic].id: count for topic, count in self._on_file.items()}
+        writer.counts.update(by_id)
+        writer.min_timestamp, writer.max_timestamp = self._on_file_span
+        if self.storage is Storage.MCAP:
+            storage.channel_stats.update(by_id)
+            storage.message_start_time, storage.message_end_time = self._on_file_span
+        try:
+            writer.close()
+        except _STORAGE_ERRORS:
+            # No room for the summary: the file as it was, and metadata.yaml alone.
+            if self.storage is Storage.MCAP:
+                with contextlib.suppress(OSError):
+                    storage.bio.close()
+                os.truncate(storage.path, self._good_end)
+            else:
+                with contextlib.suppress(sqlite3.Error):
+                    storage.conn.close()
+            writer.storage = _Finished(storage.path)
+            with contextlib.suppress(OSError):
+                writer.close()
+        self._name_the_distribution()
+
+    def _name_the_distribution(self):
+        metadata = self._writer.metapath
+        if metadata.is_file():
+            text = metadata.read_text()
+            fixed = text.replace('\n  ros_distro: rosbags\n', f'\n  ros_distro: {ROS_DISTRO}\n')
+            temporary = metadata.with_suffix('.yaml.tmp')
+            temporary.write_text(fixed)
+            temporary.replace(metadata)
+
+
+class _Finished:
+    """A storage already closed as it stands: rosbags' close then writes metadata.yaml only."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def close(self, _version, _metadata):
+        """Write nothing more into the storage file."""

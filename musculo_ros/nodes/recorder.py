@@ -18,9 +18,17 @@ served best effort. The QoS each publisher offered goes into the bag.
 
 Its status ``musculo_ros/recorder`` on ``/diagnostics`` (every
 1 / ``diagnostic_rate`` s of wall time) names the bag and counts the messages
-recorded per topic (``messages /joint_states``): that a recording has
-started, and what it holds so far, is visible to the experimenter and to
-a harness that must not begin a run before the recorder hears it.
+recorded per topic (``messages /joint_states``), and those that have
+reached the file (``on file /joint_states``, at most
+:data:`musculo_ros.core.recording.FLUSH_PERIOD` behind: what a SIGKILL
+leaves): that a recording has started, and what it holds so far, is
+visible to the experimenter and to a harness that must not begin a run
+before the recorder hears it.
+
+A bag that cannot be written (a full disk, a file size limit) ends the
+recorder by itself, with one error line and exit status 1; the bag is
+finished with what had reached the file, and the last line counts what it
+holds and what was lost.
 
 An existing ``output`` is refused (exit status 2). On SIGINT or SIGTERM
 the recorder first takes what is still queued for it (at most
@@ -233,7 +241,9 @@ class Recorder(Node):
     def _publish_status(self):
         values = {'output': str(self._bag.path), 'storage': str(self._bag.storage)}
         counts = {item.topic: item.count for item in self._bag.counts()}
+        on_file = {item.topic: item.count for item in self._bag.counts(on_file=True)}
         values.update({f'messages {topic}': str(counts.get(topic, 0)) for topic in self._wanted})
+        values.update({f'on file {topic}': str(on_file.get(topic, 0)) for topic in self._wanted})
         total = sum(counts.values())
         missed = ('; cannot record ' + ', '.join(sorted(self._unrecordable))
                   if self._unrecordable else '')
@@ -274,17 +284,24 @@ class Recorder(Node):
             # else: the write that failed has been reported, and the close fails with it.
         counts = self._bag.counts()
         total = sum(item.count for item in counts)
-        per_topic = ', '.join(f'{item.topic} {item.count}' for item in counts) or 'nothing'
         silent = [topic for topic in self._wanted if not self._bag.has_topic(topic)]
         none = f'; none on {", ".join(silent)}' if silent else ''
+        lost = self._bag.lost()
+        # After a write failure: what the bag holds, and what never reached it.
+        lost_text = (f'; lost, received but not on the file: {_per_topic(lost)}'
+                     if lost else '')
         self.get_logger().info(f'recorded {total} messages into {self._bag.path}: '
-                               f'{per_topic}{none}')
+                               f'{_per_topic(counts) or "nothing"}{none}{lost_text}')
         return counts
 
     def destroy_node(self):
         """Close the bag, then leave the graph."""
         self.close()
         super().destroy_node()
+
+
+def _per_topic(counts):
+    return ', '.join(f'{item.topic} {item.count}' for item in counts)
 
 
 def _describe(qos_list):

@@ -69,10 +69,16 @@ def read_run(path, joint_name='joint1'):
         # A recorder that was killed (or lost its power) leaves an mcap file
         # without its summary, and no metadata.yaml: read what it holds.
         contents = _Contents(joint_name)
-        recovered = _read_cut_short_mcap(bag, contents)
-        if not recovered:
+        cut = _read_cut_short_mcap(bag, contents)
+        if not cut:
             raise InvalidParameter(str(path),
                                    f'cannot be read as a rosbag2 bag: {reason}') from None
+        if not contents.messages:
+            # Killed before its first chunk reached the disk: rosbags' own
+            # reason ("Expected metadata file ...") would misname it.
+            raise InvalidParameter(str(path), f'the recording was cut short ({cut}) and holds '
+                                              'no complete chunk: no message can be read')
+        recovered = f'{cut}: {contents.messages} messages read up to the cut'
         storage = 'mcap'
     joints, setpoints, targets, names_seen = (contents.joints, contents.setpoints,
                                               contents.targets, contents.names_seen)
@@ -152,16 +158,17 @@ def _read_cut_short_mcap(bag, contents):
     """
     Read the messages of an mcap file that ends early into ``contents``.
 
-    Returns why the bag needed it (empty if it is no such bag, or holds no
-    joint state). The file is read record by record from its start, up to
-    the first record that is incomplete: what a recorder wrote before it
-    died, whole chunks of it (rosbag2 and rosbags write 1 MiB chunks).
+    Returns why the bag needed it (empty if it is no such bag). The file is
+    read record by record from its start, up to the first record that is
+    incomplete: what a recorder wrote before it died, whole chunks of it
+    (rosbag2 writes 1 MiB chunks, the package's recorder one a second).
     """
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
     files = [bag] if bag.is_file() else sorted(bag.glob('*.mcap'))
-    if len(files) != 1 or (bag.is_dir() and (bag / 'metadata.yaml').is_file()
-                           and not _mcap_is_cut_short(files[0])):
+    if len(files) != 1 or not _is_mcap(files[0]) or (
+            bag.is_dir() and (bag / 'metadata.yaml').is_file()
+            and not _mcap_is_cut_short(files[0])):
         return ''
     typestore = _typestore()
     schemas, channels = {}, {}
@@ -184,9 +191,15 @@ def _read_cut_short_mcap(bag, contents):
         raise
     except Exception:  # noqa: B902 - the cut: the first incomplete record
         reason = ', '.join(filter(None, (reason, 'the mcap file ends early')))
-    if not contents.joints or not reason:
-        return ''
-    return f'{reason}: {contents.messages} messages read up to the cut'
+    return reason
+
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+def _is_mcap(path):
+    with open(path, 'rb') as stream:
+        return stream.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
 
 
 def _mcap_is_cut_short(path):
@@ -194,7 +207,7 @@ def _mcap_is_cut_short(path):
         stream.seek(0, 2)
         size = stream.tell()
         stream.seek(max(0, size - 8))
-        return stream.read(8) != b'\x89MCAP0\r\n'
+        return stream.read(8) != _MCAP_MAGIC
 
 
 def _topic(connection):
@@ -243,7 +256,7 @@ def write_joint_bag(path, t, theta, omega, effort=None, setpoints=(), theta_d=()
     received at its time plus ``received_offset`` (s): a recorder on
     another clock. ``storage`` is ``mcap`` or ``sqlite3``.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from musculo_ros.core.recording import BagWriter
 
     if storage not in STORAGES:
         raise InvalidParameter('storage', f'must be one of {", ".join(STORAGES)}, got {storage!r}')
@@ -279,11 +292,10 @@ def write_joint_bag(path, t, theta, omega, effort=None, setpoints=(), theta_d=()
     for at_time, value in theta_d:
         messages.append((nanoseconds(at_time), THETA_D, float64(data=float(value))))
     messages.sort(key=lambda item: item[0])
-    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
-    with Writer(pathlib.Path(path), version=9, storage_plugin=plugin) as writer:
-        connections = {topic: writer.add_connection(topic, msgtype, typestore=typestore)
-                       for topic, msgtype in MESSAGE_TYPES.items()}
-        for nanosecond, topic, message in messages:
-            writer.write(connections[topic], nanosecond,
-                         typestore.serialize_cdr(message, MESSAGE_TYPES[topic]))
+    bag = BagWriter(path, storage, parameter='path')
+    for topic, message_type in MESSAGE_TYPES.items():
+        bag.add_topic(topic, message_type)
+    for nanosecond, topic, message in messages:
+        bag.write(topic, nanosecond, typestore.serialize_cdr(message, MESSAGE_TYPES[topic]))
+    bag.close()
     return pathlib.Path(path)
