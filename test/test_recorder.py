@@ -14,7 +14,7 @@ import signal
 import subprocess
 import time
 
-from conftest import DEADLINE, executable
+from conftest import DEADLINE, executable, wait_until
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.recorder import Recorder
@@ -184,6 +184,25 @@ def test_an_existing_output_ends_the_recorder_with_one_line(tmp_path):
     assert output.startswith('recorder: error: output: ') and 'never overwritten' in output
     assert len(output.splitlines()) == 1
     assert list((tmp_path / 'bag').iterdir()) == []
+
+
+def test_two_recorders_started_at_once_on_one_output_one_records_one_is_refused(tmp_path):
+    # Started together: whichever claims the directory first records; the
+    # other is refused as for any taken name, whenever it comes.
+    rivals = [_recorder(tmp_path, diagnostic_rate=10.0) for _ in range(2)]
+    try:
+        assert wait_until(lambda: any(rival.process.poll() is not None for rival in rivals))
+        (loser,) = [rival for rival in rivals if rival.process.poll() is not None]
+        (winner,) = [rival for rival in rivals if rival is not loser]
+        assert loser.process.wait() == 2
+        output = loser.output().strip()
+        assert len(output.splitlines()) == 1, output
+        assert output.startswith('recorder: error: output: ') and 'never overwritten' in output
+    finally:
+        codes = [rival.stop() for rival in rivals]
+    assert codes == [0, 2] or codes == [2, 0]
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    read_bag(tmp_path / 'bag')  # the winner's bag, whole
 
 
 def test_a_closed_loop_recording_holds_every_message_a_subscriber_counted(observer, tmp_path,
