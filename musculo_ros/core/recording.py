@@ -38,6 +38,9 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
+# BagWriter reaches into rosbags' storages (pinned in requirements.txt): the mcap
+# writer's close_chunk, chunks, chunk, bio and channel_stats, the sqlite3 writer's
+# conn; test_recording fails if a new rosbags moves them.
 from rosbags.rosbag2.storage_mcap import PendingChunk
 from rosbags.typesys import get_typestore, Stores
 
