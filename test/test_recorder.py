@@ -8,12 +8,13 @@ SIGINT in the middle of a run.
 """
 
 import random
+import re
 import resource
 import signal
 import subprocess
 import time
 
-from conftest import DEADLINE, executable
+from conftest import DEADLINE, executable, wait_until
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.recorder import Recorder
@@ -185,6 +186,25 @@ def test_an_existing_output_ends_the_recorder_with_one_line(tmp_path):
     assert list((tmp_path / 'bag').iterdir()) == []
 
 
+def test_two_recorders_started_at_once_on_one_output_one_records_one_is_refused(tmp_path):
+    # Started together: whichever claims the directory first records; the
+    # other is refused as for any taken name, whenever it comes.
+    rivals = [_recorder(tmp_path, diagnostic_rate=10.0) for _ in range(2)]
+    try:
+        assert wait_until(lambda: any(rival.process.poll() is not None for rival in rivals))
+        (loser,) = [rival for rival in rivals if rival.process.poll() is not None]
+        (winner,) = [rival for rival in rivals if rival is not loser]
+        assert loser.process.wait() == 2
+        output = loser.output().strip()
+        assert len(output.splitlines()) == 1, output
+        assert output.startswith('recorder: error: output: ') and 'never overwritten' in output
+    finally:
+        codes = [rival.stop() for rival in rivals]
+    assert codes == [0, 2] or codes == [2, 0]
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    read_bag(tmp_path / 'bag')  # the winner's bag, whole
+
+
 def test_a_closed_loop_recording_holds_every_message_a_subscriber_counted(observer, tmp_path,
                                                                           config_dir):
     # DDS loses what a publisher sends before it has discovered a subscriber,
@@ -287,8 +307,8 @@ def test_a_stop_at_any_moment_leaves_no_bag_or_a_readable_one(tmp_path, sig):
             assert (tmp_path / f'bag{index}' / 'metadata.yaml').is_file()
 
 
-# Room for the bag's first chunk (1 MiB) and not its second: a disk that fills.
-FILE_SIZE_LIMIT = 3 * 2**19
+# Room for a few of the bag's chunks (one a second): a disk that fills.
+FILE_SIZE_LIMIT = 256 * 1024
 
 
 def _limit_file_size():
@@ -319,8 +339,17 @@ def test_a_bag_that_cannot_be_written_ends_the_recorder_by_itself(observer, tmp_
     assert len(errors) == 1, output
     assert f'output: cannot write the bag {tmp_path / "bag"}: File too large' in errors[0]
     assert 'Traceback' not in output
-    # What reached the file before the limit is the run up to there.
+    # What reached the file before the limit is the run up to there, counted
+    # as the bag holds it, and what was lost is said.
     recording = read_run(tmp_path / 'bag')
     assert len(recording.t) > 0
+    last = output.strip().splitlines()[-1]
+    # The per-topic counts come before the first '; ', the lost ones after it.
+    held = re.search(r'\]: recorded \d+ messages into [^;]*/joint_states (\d+)[,;]', last)
+    assert held and int(held.group(1)) == len(recording.t), last
+    assert re.search(r'; lost, received but not on the file: [^;]*/joint_states [1-9]', last)
+    with AnyReader([tmp_path / 'bag'], default_typestore=TYPESTORE) as reader:
+        (joint_states,) = [c for c in reader.connections if c.topic == '/joint_states']
+        assert joint_states.msgcount == len(recording.t)  # metadata.yaml says so too
     assert np.all(np.diff(recording.t) > 0.0)
     assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))
