@@ -226,9 +226,11 @@ def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp
     try:
         # Some chunks on the disk, as the recorder says; far fewer joint states
         # than fill the 1 MiB chunk that rosbags alone would wait for.
+        # The test subscriber, matched to sim_rig on its own (on a loaded machine
+        # perhaps well after the recorder), hears the run too.
         assert observer.spin_until(
             lambda: int((observer.recorder_status or {}).get('on file /joint_states', 0))
-            >= 1000, 6 * DEADLINE)
+            >= 1000 and len(observer.trajectory) >= 100, 6 * DEADLINE)
         recorder.process.kill()
         said_on_file = int(observer.recorder_status['on file /joint_states'])
         assert recorder.stop() == -signal.SIGKILL
