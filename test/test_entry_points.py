@@ -169,6 +169,12 @@ def test_a_busy_node_stops_within_the_grace_period(tmp_path):
      'encoder.node_id: must lie in [1, 127], got 200'),
     ('encoder_driver', {'encoder__protocol': 'dbc'}, 'encoder.dbc_file: the dbc protocol needs'),
     ('encoder_driver', {'can__options': 'port'}, "can.options: expected name=value, got 'port'"),
+    # sim_rig as the rig's encoder names the bus setting that can never work, too.
+    ('sim_rig', {'encoder_output': 'can', 'can__interface': 'udp_multicast',
+                 'can__options': 'port=99999999'},
+     'can.options: python-can refuses the options port=99999999'),
+    ('sim_rig', {'encoder_output': 'can', 'can__interface': 'nonexistent_iface'},
+     "can.interface: python-can has no interface 'nonexistent_iface'"),
 ])
 def test_bad_parameters_end_the_node_with_one_line(tmp_path, name, arguments, message):
     node = NodeProcess(name, ros_arguments(**arguments), log_dir=tmp_path)

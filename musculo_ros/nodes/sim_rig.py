@@ -148,6 +148,8 @@ class SimRig(Node):
         try:
             bus = open_bus(values['can.interface'], values['can.channel'], values['can.bitrate'],
                            bus_options(values['can.options']), (NMT_COB_ID, SDO_RX_BASE + node_id))
+        except InvalidParameter:
+            raise  # it names can.interface or can.options itself
         except Exception as error:  # any interface's failure to open
             raise InvalidParameter('can.interface', f'cannot open {values["can.interface"]} '
                                                     f'{values["can.channel"]}: {error}') from None
