@@ -1,8 +1,10 @@
 """The simulated basin: classes of end states, and the energy estimate inside the basin."""
 
 from musculo_ros.core.basin import basin_grid, classify, EndClass, energy_estimate
+from musculo_ros.core.batch import Engine
 from musculo_ros.core.stability import analyse
 import numpy as np
+import pytest
 
 
 def test_end_states_are_classified(paper_config):
@@ -50,3 +52,26 @@ def test_the_stable_paper_case_reaches_theta_d_from_everywhere(paper_config):
     analysis = analyse(config, with_stable_set=False)
     basin = basin_grid(config, analysis, grid=(20, 10), t_end=10.0)
     assert basin.fraction == 1.0
+
+
+@pytest.mark.parametrize('engine', list(Engine))
+def test_a_grid_in_chunks_gives_the_bits_of_one_call(paper_config, engine):
+    # Each trajectory keeps its own step control, so the chunks (which let a signal
+    # and a progress bar in) must change no trajectory: the same code, run twice.
+    config = paper_config('paper_sim_unstable')
+    analysis = analyse(config, with_stable_set=False)
+    options = {'grid': (12, 8), 'omega_max': 5.0, 't_end': 2.0, 'engine': engine}
+    whole = basin_grid(config, analysis, chunk=12 * 8, **options)
+    done = []
+    fixed = basin_grid(config, analysis, chunk=40, progress=done.append, **options)
+    assert done == [40, 80, 96]
+    done.clear()
+    sized = basin_grid(config, analysis, progress=done.append, **options)  # sized by time
+    assert done[-1] == 96 and done == sorted(done)
+    # Stiff trajectories (in contact with a limit) among easy ones: steps of all sizes.
+    assert whole.evaluations.max() > 2 * np.median(whole.evaluations)
+    for chunked in (fixed, sized):
+        np.testing.assert_array_equal(chunked.end_theta, whole.end_theta)
+        np.testing.assert_array_equal(chunked.end_omega, whole.end_omega)
+        np.testing.assert_array_equal(chunked.evaluations, whole.evaluations)
+        np.testing.assert_array_equal(chunked.classes, whole.classes)

@@ -3,7 +3,7 @@ Where the rig goes from a grid of initial states: the basin of theta_d, simulate
 
 :func:`basin_grid` integrates eq:peq from every (theta, omega) of an
 N x M grid under the tensions the commander would apply
-(:func:`musculo_ros.core.batch.integrate_many`) and :func:`classify`
+(:func:`musculo_ros.core.batch.integrate_in_chunks`) and :func:`classify`
 sorts the end states: at theta_d, at another equilibrium, at a joint
 limit, or not settled by the end time. :func:`energy_estimate` is the
 monitor's lower bound on the basin (the energy V = I omega^2/2 + P
@@ -13,7 +13,7 @@ below the lowest barrier, inside the barriers), to draw over it. No ROS.
 from dataclasses import dataclass
 import enum
 
-from musculo_ros.core.batch import integrate_many
+from musculo_ros.core.batch import integrate_in_chunks
 from musculo_ros.core.model import potential
 import numpy as np
 
@@ -103,20 +103,25 @@ def energy_estimate(analysis, geometry, dynamics, theta, omega):
 
 
 def basin_grid(config, analysis, grid=(200, 200), omega_max=5.0, t_end=10.0, rtol=1e-7,
-               atol=1e-9):
+               atol=1e-9, progress=None, chunk=None, engine=None):
     """
     Simulate eq:peq from an N x M grid of (theta, omega) and classify the end states.
 
     theta spans the joint range, omega [-omega_max, omega_max]; the
-    tensions are those of ``analysis`` (the commander's v(theta_d)).
+    tensions are those of ``analysis`` (the commander's v(theta_d)). The
+    grid runs in chunks: ``progress(done)`` hears of each, with the
+    trajectories done so far; ``chunk`` and ``engine`` as in
+    :func:`musculo_ros.core.batch.integrate_in_chunks`.
     """
     n, m = grid
     dynamics = config.dynamics
     theta = np.linspace(dynamics.theta_min, dynamics.theta_max, n)
     omega = np.linspace(-omega_max, omega_max, m)
     theta_grid, omega_grid = np.meshgrid(theta, omega)
-    result = integrate_many(config.geometry, dynamics, analysis.tensions, theta_grid.ravel(),
-                            omega_grid.ravel(), t_end, rtol=rtol, atol=atol)
+    result = integrate_in_chunks(config.geometry, dynamics, analysis.tensions,
+                                 theta_grid.ravel(), omega_grid.ravel(), t_end,
+                                 progress=progress, chunk=chunk, engine=engine, rtol=rtol,
+                                 atol=atol)
     shape = theta_grid.shape
     end_theta = result.theta.reshape(shape)
     end_omega = result.omega.reshape(shape)

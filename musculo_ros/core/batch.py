@@ -35,6 +35,7 @@ large batch asks for it). Without numba every batch runs on NumPy.
 from dataclasses import dataclass
 import enum
 import math
+import time
 
 from musculo_ros.core.dynamics import acceleration, peq_derivative, ScalarModel
 import numpy as np
@@ -173,6 +174,55 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
         h[active] = np.minimum(step * factor, max_step)
         active = active[t[active] < t_end]
     return BatchResult(theta, omega, steps, rejected)
+
+
+# A batch run in chunks (integrate_in_chunks) returns to Python between chunks at
+# about this interval (s): a signal is then handled, and progress shown, within it.
+CHUNK_SECONDS = 0.25
+# The bounds of a chunk (trajectories): 64 stiff ones (in contact with a limit) take
+# some 0.3 s on two loaded cores; 16384 easy ones keep both cores busy for a while.
+CHUNK_MIN, CHUNK_MAX = 64, 16384
+
+
+def integrate_in_chunks(geometry, dynamics, tensions, theta0, omega0, t_end, progress=None,
+                        chunk=None, engine=None, **options):
+    """
+    Integrate the batch as :func:`integrate_many` does, in chunks, back in Python between.
+
+    The compiled engine holds the interpreter for all of one call, so that
+    a signal waits for its end; in chunks of about :data:`CHUNK_SECONDS`
+    (sized from the time the last one took) a tool stops at once and can
+    show progress. ``progress(done)`` is called after each chunk with the
+    trajectories done so far. ``chunk`` fixes the chunk size instead. The
+    engine is chosen for the whole batch; since each trajectory keeps its
+    own step control, the chunks give exactly the results of one call
+    (a test compares them). ``options`` are those of :func:`integrate_many`.
+    """
+    theta = np.array(theta0, dtype=float).ravel()
+    omega = np.broadcast_to(np.asarray(omega0, dtype=float), theta.shape).copy()
+    count = theta.size
+    engine = engine or default_engine(count)
+    parts = []
+    size = chunk or CHUNK_MIN
+    start = 0
+    while start < count:
+        end = min(start + size, count)
+        began = time.perf_counter()
+        parts.append(integrate_many(geometry, dynamics, tensions, theta[start:end],
+                                    omega[start:end], t_end, engine=engine, **options))
+        took = time.perf_counter() - began
+        if chunk is None:
+            # At most twice as large each time: a stiff part of the grid may follow.
+            size = int(min(max(size * CHUNK_SECONDS / max(took, 1e-6), CHUNK_MIN),
+                           2 * size, CHUNK_MAX))
+        start = end
+        if progress is not None:
+            progress(start)
+    if not parts:
+        return integrate_many(geometry, dynamics, tensions, theta, omega, t_end, engine=engine,
+                              **options)
+    return BatchResult(*(np.concatenate([getattr(part, name) for part in parts])
+                         for name in ('theta', 'omega', 'steps', 'rejected')))
 
 
 # --- the compiled engine -------------------------------------------------------------

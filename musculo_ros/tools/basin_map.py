@@ -2,7 +2,7 @@
 ``basin_map``: the starting angles and velocities from which the rig reaches theta_d.
 
     ros2 run musculo_ros basin_map --params-file FILE [--theta-d RAD] [--grid N M]
-        [--omega-max RAD_S] [--t-end S] [--out FILE.png] [--json]
+        [--omega-max RAD_S] [--t-end S] [--out FILE.png] [--json] [--force]
     ros2 run musculo_ros basin_map --params-file FILE --epsilon-study [--t-end S] [--json]
 
 Simulates the penalised equation eq:peq from an N x M grid of initial
@@ -12,7 +12,15 @@ trajectory ends (:mod:`musculo_ros.core.basin`). The figure shows the
 classes in the phase plane, with the monitor's energy estimate of the
 basin drawn over them and theta_d and the equilibria marked; ``--json``
 prints the count of each class and ``fraction``, the share of the grid
-that reaches theta_d. Exit status 0, or 2 with one line on bad input.
+that reaches theta_d. Exit status 0, or 2 with one line on bad input
+(``--out`` is checked before the simulation starts).
+
+The grid runs in chunks of about a quarter of a second
+(:func:`musculo_ros.core.batch.integrate_in_chunks`): SIGINT or SIGTERM
+ends it within one chunk (status 128 + the signal, as every tool), and
+on a terminal a progress bar shows once it has taken 2 s. A grid of more
+than :data:`MAX_WORK` trajectory-seconds (N M t_end) is refused unless
+``--force``.
 
 ``--epsilon-study`` instead integrates the case from its theta0 for
 epsilon = 1e-2 ... 1e-6 and prints, for each, the deepest penetration
@@ -25,7 +33,6 @@ obstacle problem as epsilon -> 0.
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -36,8 +43,18 @@ from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions
 from musculo_ros.core.penalty_limit import epsilon_study
 from musculo_ros.core.stability import analyse
+from musculo_ros.tools.output_files import check_output_file, json_text, write_atomically
+from musculo_ros.tools.progress import progress_bar
 import numpy as np
 
+# The most work (trajectories times simulated seconds, N M t_end) run without
+# --force: 25 times the default grid, a 1000 x 1000 grid of 10 s. The paper's
+# stable rig took 0.35 to 0.57 ms a trajectory of 10 s on two loaded cores here
+# (6 to 10 minutes for this limit), the unstable one, whose link meets its
+# limits, about ten times more.
+MAX_WORK = 1e7
+
+PROG = 'basin_map'
 _COLOURS = {EndClass.THETA_D: '#4c9f70', EndClass.OTHER_EQUILIBRIUM: '#e0a458',
             EndClass.JOINT_LIMIT: '#c8553d', EndClass.NOT_SETTLED: '#bdbdbd'}
 _LABELS = {EndClass.THETA_D: r'reaches $\theta_d$', EndClass.OTHER_EQUILIBRIUM:
@@ -61,6 +78,9 @@ def build_parser():
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--epsilon-study', action='store_true',
                         help='the limit epsilon -> 0 from theta0 instead of a map')
+    parser.add_argument('--force', action='store_true',
+                        help=f'run a grid of more than {MAX_WORK:.0e} trajectory-seconds '
+                             '(N M t_end)')
     return parser
 
 
@@ -73,8 +93,16 @@ def _check(args):
         raise InvalidParameter('--omega-max', f'must be positive, got {args.omega_max}')
     if not (math.isfinite(args.t_end) and 0.0 < args.t_end <= 1000.0):
         raise InvalidParameter('--t-end', f'must lie in (0, 1000] s, got {args.t_end}')
-    if args.out is not None and not args.out.endswith('.png'):
-        raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
+    if args.out is not None:
+        if not args.out.endswith('.png'):
+            raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
+        check_output_file('--out', args.out)
+    work = args.grid[0] * args.grid[1] * args.t_end
+    if work > MAX_WORK and not args.force and not args.epsilon_study:
+        raise InvalidParameter('--grid', f'{args.grid[0]} x {args.grid[1]} states of '
+                                         f'{args.t_end:g} s are {work:.2g} trajectory-seconds, '
+                                         f'more than the limit of {MAX_WORK:.0e} (minutes to '
+                                         'hours on two cores): pass --force to run them')
 
 
 def main(argv=None):
@@ -86,18 +114,21 @@ def main(argv=None):
                                       config.control.muscle1_tension, config.control.max_tension)
         analysis = analyse(config, tensions=tensions, with_stable_set=False)
     except InvalidParameter as error:
-        print(f'basin_map: error: {error}', file=sys.stderr)
+        print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
     if args.epsilon_study:
         return _epsilon_study(config, analysis, args)
     start = time.perf_counter()
-    result = basin_grid(config, analysis, tuple(args.grid), args.omega_max, args.t_end)
+    with progress_bar(args.grid[0] * args.grid[1], unit='trajectories',
+                      description=PROG) as bar:
+        result = basin_grid(config, analysis, tuple(args.grid), args.omega_max, args.t_end,
+                            progress=lambda done: bar.update(done - bar.n))
     elapsed = time.perf_counter() - start
     if args.out is not None:
         try:
             draw(config, analysis, result, args.out)
         except OSError as error:
-            print(f'basin_map: error: --out: cannot write {args.out}: {error.strerror}',
+            print(f'{PROG}: error: --out: cannot write {args.out}: {error.strerror}',
                   file=sys.stderr)
             return 2
     document = {
@@ -108,7 +139,7 @@ def main(argv=None):
         'evaluations_median': float(np.median(result.evaluations)),
     }
     if args.json:
-        print(json.dumps(document))
+        print(json_text(document))
     else:
         counts = ', '.join(f'{name} {count}' for name, count in result.counts().items())
         print(f'basin_map: theta_d = {analysis.theta_d:.6f} rad, {args.grid[0]} x '
@@ -121,7 +152,7 @@ def main(argv=None):
 def _epsilon_study(config, analysis, args):
     runs = epsilon_study(config, analysis.tensions, t_end=args.t_end)
     if args.json:
-        print(json.dumps({'params_file': args.params_file, 'theta0': config.theta0,
+        print(json_text({'params_file': args.params_file, 'theta0': config.theta0,
                           't_end': args.t_end,
                           'runs': [{k: (None if isinstance(v, float) and math.isnan(v) else v)
                                     for k, v in dataclasses.asdict(run).items()}
@@ -186,8 +217,10 @@ def draw(config, analysis, result, path):
                    f'{result.t_end:g} s: {100 * result.fraction:.1f} % of the grid',
                    fontsize=10)
     axes.legend(handles=handles, fontsize=7, loc='upper right', framealpha=0.9)
-    figure.savefig(path)
-    plt.close(figure)
+    try:
+        write_atomically(path, lambda stream: figure.savefig(stream, format='png'), binary=True)
+    finally:
+        plt.close(figure)
 
 
 if __name__ == '__main__':
