@@ -16,8 +16,8 @@ TRUE_INERTIA, TRUE_VISCOSITY = 5.0e-3, 0.12
 
 
 @pytest.fixture(scope='module')
-def rig_bag(tmp_path_factory, config_dir):
-    """Write a sim_rig-like bag of the stable rig case with another inertia and damping."""
+def rig_run(config_dir):
+    """A sim_rig-like run of the stable rig case with another inertia and damping: arrays."""
     config = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
     tensions = commanded_tensions(config.geometry, config.theta_d,
                                   config.control.muscle1_tension, config.control.max_tension)
@@ -36,10 +36,24 @@ def rig_bag(tmp_path_factory, config_dir):
     # A rig that publishes noisy angles, and the torque at the angles it publishes.
     loaded = times >= 0.2
     efforts = np.where(loaded, joint_torque(config.geometry, theta, tensions), 0.0)
-    path = tmp_path_factory.mktemp('bags') / 'rig'
-    return write_joint_bag(path, times, theta, states[:, 1], efforts,
-                           setpoints=[(0.2 + 0.02 * k, tensions) for k in range(170)],
-                           theta_d=[(0.0, config.theta_d)], storage='sqlite3')
+    return {'t': times, 'theta': theta, 'omega': states[:, 1], 'effort': efforts,
+            'setpoints': [(0.2 + 0.02 * k, tensions) for k in range(170)],
+            'theta_d': [(0.0, config.theta_d)]}
+
+
+def write_run(path, run, samples=slice(None), **changes):
+    """Write ``run`` (the arrays of :func:`rig_run`, some replaced) as a bag at ``path``."""
+    arrays = {name: np.array(run[name][samples]) for name in ('t', 'theta', 'omega', 'effort')}
+    arrays.update(changes)
+    return write_joint_bag(path, arrays['t'], arrays['theta'], arrays['omega'],
+                           arrays['effort'], setpoints=run['setpoints'], theta_d=run['theta_d'],
+                           storage='sqlite3')
+
+
+@pytest.fixture(scope='module')
+def rig_bag(tmp_path_factory, rig_run):
+    """The bag of :func:`rig_run`."""
+    return write_run(tmp_path_factory.mktemp('bags') / 'rig', rig_run)
 
 
 def run(argv, capsys):
@@ -134,6 +148,69 @@ def test_the_summary_table_of_several_runs(rig_bag, config_dir):
     assert lines[2].startswith('first') and lines[3].startswith('second')
     assert lines[2].split()[1:] == lines[3].split()[1:]
     assert 'converged' in lines[2]
+
+
+def test_absurd_angles_are_dropped_with_a_note_and_every_output_is_json(rig_run, config_dir,
+                                                                         tmp_path, capsys):
+    theta = rig_run['theta'].copy()
+    theta[500:] = 1e300  # finite, but no rig's angle
+    bag = write_run(tmp_path / 'absurd', rig_run, theta=theta)
+    out_dir = tmp_path / 'out'
+    code, out, err = run([bag, '--params-file', config_dir / 'paper_rig_stable.yaml', '--json',
+                          '--out', out_dir], capsys)
+    assert code == 0, err
+    document = json.loads(out)
+    assert document['samples'] < 500
+    assert ('dropped 220 of 720 joint states with an angle outside [-7.33, 7.854] rad (a turn '
+            'beyond the joint limits) or a speed above 1000 rad/s, stamped 2.500 s to 3.595 s '
+            'after the first') in document['notes']
+    written = json.loads((out_dir / analyze_bag.SUMMARY_FILE).read_text())
+    assert written['notes'] == document['notes']
+    # Written through temporary files renamed into place: none is left.
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted(
+        (analyze_bag.SUMMARY_FILE, *analyze_bag.FIGURE_FILES))
+
+
+def test_non_finite_samples_are_dropped_with_one_note(rig_run, config_dir, tmp_path, capsys):
+    theta = rig_run['theta'].copy()
+    theta[::3] = np.nan
+    bag = write_run(tmp_path / 'holes', rig_run, theta=theta)
+    code, out, err = run([bag, '--params-file', config_dir / 'paper_rig_stable.yaml'], capsys)
+    assert code == 0, err
+    notes = [line for line in out.splitlines() if line.startswith('  note')]
+    assert ('  note         dropped 240 of 720 joint states with a non-finite angle or velocity, '
+            'stamped 0.000 s to 3.585 s after the first') in notes
+    assert len([n for n in notes if 'dropped' in n]) == 1
+
+
+def test_every_output_path_is_checked_before_any_work(rig_bag, config_dir, tmp_path, capsys):
+    existing = tmp_path / 'existing_file'
+    existing.write_text('mine\n')
+    new_params = tmp_path / 'new.yaml'
+    for argv, message in (
+            (['--out', existing], f'--out: {existing} exists and is not a directory'),
+            (['--out', existing / 'sub'], f'--out: cannot create {existing / "sub"}: '
+                                          f'{existing} is not a directory'),
+            (['--write-params', tmp_path / 'none' / 'x.yaml'],
+             f'--write-params: cannot write {tmp_path / "none" / "x.yaml"}: no directory '
+             f'{tmp_path / "none"}')):
+        code, out, err = run([rig_bag, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                              '--fit', 'inertia', '--write-params', new_params, *argv], capsys)
+        assert code == 2
+        assert err == f'analyze_bag: error: {message}\n'
+        assert not new_params.exists()  # nothing written before the refusal
+    assert existing.read_text() == 'mine\n'
+
+
+def test_a_fit_on_too_few_samples_is_refused(rig_run, config_dir, tmp_path, capsys):
+    # The run starts at 0.2 s (the command): three joint states of it.
+    bag = write_run(tmp_path / 'short', rig_run, samples=slice(0, 43))
+    code, out, err = run([bag, '--params-file', config_dir / 'paper_rig_stable.yaml', '--fit',
+                          'inertia,viscosity,zero_offset'], capsys)
+    assert code == 2
+    assert err == ('analyze_bag: error: --fit: inertia, viscosity, zero_offset and the start '
+                   'state (theta, omega) are 5 unknowns: the fit needs 50 joint states from '
+                   "the run's start, the run has 3\n")
 
 
 @pytest.mark.parametrize('case', ['missing', 'not_a_bag', 'bad_fit', 'no_joint',

@@ -7,9 +7,10 @@ from musculo_ros.core.convergence import RestingPlace, RunState, SettlingFrom
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions
-from musculo_ros.core.run_analysis import (analyse_recording, FitParameter, MonitorSettings,
-                                           overshoot, parse_fit_names, Recording,
-                                           settling_time, simulate, TensionSchedule)
+from musculo_ros.core.run_analysis import (analyse_recording, fit_rig, FitParameter,
+                                           MonitorSettings, overshoot, parse_fit_names,
+                                           Recording, settling_time, simulate, TensionSchedule,
+                                           usable_samples)
 import numpy as np
 import pytest
 
@@ -251,6 +252,76 @@ def test_the_fit_recovers_inertia_and_viscosity_within_its_errors(paper_config, 
     assert fit.rms_after < fit.rms_before
     assert fit.rms_after == pytest.approx(noise, rel=0.15)
     assert fit.residual_std == pytest.approx(noise, rel=0.15)
+
+
+def _at_rest(config, noise, samples=200):
+    """A record of the link resting at theta_d under the command, with angle noise (rad)."""
+    t = np.arange(samples) * 0.01
+    theta = config.theta_d + np.random.default_rng(15).normal(0.0, noise, samples)
+    schedule = TensionSchedule(np.array([-math.inf]), command(config)[None, :])
+    return schedule, t, theta
+
+
+def test_a_fit_on_fewer_than_ten_samples_an_unknown_is_refused(paper_config):
+    config = paper_config('paper_rig_stable')
+    names = (FitParameter.INERTIA, FitParameter.VISCOSITY, FitParameter.ZERO_OFFSET)
+    schedule, t, theta = _at_rest(config, 1e-4, samples=49)  # 5 unknowns with the start state
+    with pytest.raises(InvalidParameter, match=r'^--fit: .* are 5 unknowns: the fit needs 50 '
+                                               'joint states .*, the run has 49$'):
+        fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0, names)
+
+
+def test_a_fit_whose_jacobian_is_rank_deficient_is_refused(paper_config):
+    # A link that never moves shows no inertia and no viscosity.
+    config = paper_config('paper_rig_stable')
+    schedule, t, theta = _at_rest(config, 0.0)
+    with pytest.raises(InvalidParameter, match='^--fit: the record does not determine inertia '
+                                               'and viscosity: the Jacobian of the fit is '
+                                               'rank-deficient'):
+        fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0,
+                (FitParameter.INERTIA, FitParameter.VISCOSITY))
+
+
+def test_a_standard_error_above_its_value_is_warned_and_progress_is_told(paper_config):
+    # Noise on a link at rest: the Jacobian has full rank, but the record barely
+    # determines the parameters.
+    config = paper_config('paper_rig_stable')
+    schedule, t, theta = _at_rest(config, 1e-4)
+    told = []
+    fit = fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0,
+                  (FitParameter.INERTIA, FitParameter.VISCOSITY, FitParameter.ZERO_OFFSET),
+                  progress=lambda integrations, rms: told.append((integrations, rms)))
+    for name in (FitParameter.INERTIA, FitParameter.VISCOSITY):
+        assert fit.errors[name] > fit.values[name]
+        assert any(w.startswith(f'fit: the standard error of {name} (') for w in fit.warnings)
+    assert len(fit.warnings) == 2  # not for the zero offset, which may well be zero
+    counts = [count for count, _ in told]
+    assert counts == list(range(1, len(counts) + 1)) and counts[-1] == fit.evaluations
+    assert all(rms > 0.0 for _, rms in told)
+
+
+def test_unusable_samples_are_dropped_with_a_note_of_count_and_stamps(paper_config):
+    config = paper_config('paper_rig_stable')
+    t = np.arange(1000) * 0.004
+    theta, omega = np.full(1000, 0.1), np.zeros(1000)
+    theta[::3] = np.nan
+    theta[900:950] = 1e300  # finite, but no rig's (17 NaN among them)
+    omega[961] = -2e3
+    recording = Recording(t, theta, omega, np.full(1000, np.nan), t, np.zeros(0),
+                          np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    usable, notes = usable_samples(recording, config.dynamics)
+    assert notes == [
+        'dropped 317 of 1000 joint states with a non-finite angle or velocity, stamped '
+        '0.000 s to 3.996 s after the first',
+        'dropped 51 of 1000 joint states with an angle outside [-7.33, 7.854] rad (a turn beyond '
+        'the joint limits) or a speed above 1000 rad/s, stamped 3.600 s to 3.844 s after the '
+        'first']
+    assert len(usable.t) == 1000 - 317 - 51
+    assert np.all(usable.theta == 0.1) and np.all(usable.omega == 0.0)
+    assert len(usable.received) == len(usable.effort) == len(usable.t)
+    recording.theta[:] = np.inf
+    with pytest.raises(InvalidParameter, match="no usable joint state of 'joint1': dropped 1000"):
+        usable_samples(recording, config.dynamics)
 
 
 def test_fit_names_are_checked():

@@ -56,6 +56,21 @@ _ARRIVAL_SLACK = 0.5
 # Integration tolerances: the comparison (fine) and each evaluation of a fit.
 COMPARE_RTOL, COMPARE_ATOL = 1e-10, 1e-12
 FIT_RTOL, FIT_ATOL = 1e-9, 1e-11
+# Joint states no rig of this kind sends, dropped with a note rather than analysed:
+# an angle more than a full turn beyond either joint limit (no link passes its stop
+# by a turn, and an encoder zero mis-set by less than a turn stays inside) ...
+PLAUSIBLE_ANGLE_MARGIN = 2.0 * math.pi
+# ... or a speed above 1000 rad/s (160 turns a second): a hundred times what the
+# paper's rig, pulled by weights of a few newtons, reaches, and more than an encoder
+# read at 1 kHz can tell (half a turn a sample, 3142 rad/s).
+PLAUSIBLE_SPEED = 1e3
+# The fit wants this many joint states for each unknown (its parameters and the
+# start state); fewer give standard errors that mean nothing.
+FIT_SAMPLES_PER_UNKNOWN = 10
+# The Jacobian of a fit whose smallest singular value is below this share of its
+# largest (columns in units of each unknown's scale) is rank-deficient: the record
+# does not tell those unknowns apart (a link at rest shows no inertia).
+FIT_RANK_TOLERANCE = 1e-7
 # Steps of the finite differences of the fit's Jacobian: relative for inertia and
 # viscosity, absolute (in units of each one's scale) for the offset and the start state.
 _DIFFERENCE_STEP = 1e-6
@@ -199,6 +214,7 @@ class FitResult:
     start_theta: float = math.nan  # rad, the fitted start state of the model
     start_omega: float = math.nan  # rad/s
     start_errors: tuple = (math.nan, math.nan)  # their standard errors
+    warnings: list = field(default_factory=list)  # parameters the record barely determines
 
     def as_dict(self):
         return {
@@ -581,8 +597,46 @@ def deviation(recorded, modelled):
     return float(np.sqrt(np.mean(difference ** 2))), float(np.max(np.abs(difference)))
 
 
+def usable_samples(recording, dynamics):
+    """
+    Return ``(recording, notes)``: ``recording`` without the joint states it cannot use.
+
+    Dropped: those with a non-finite angle or velocity (as the monitor
+    drops them) and those no rig sends, an angle more than
+    :data:`PLAUSIBLE_ANGLE_MARGIN` beyond the joint range of ``dynamics`` or
+    a speed above :data:`PLAUSIBLE_SPEED`. One note for each kind dropped
+    gives the count and the stamps. Raises :class:`InvalidParameter` when
+    none is left.
+    """
+    theta, omega, t = recording.theta, recording.omega, recording.t
+    finite = np.isfinite(theta) & np.isfinite(omega)
+    low = dynamics.theta_min - PLAUSIBLE_ANGLE_MARGIN
+    high = dynamics.theta_max + PLAUSIBLE_ANGLE_MARGIN
+    with np.errstate(invalid='ignore'):
+        usable = finite & (theta >= low) & (theta <= high) & (np.abs(omega) <= PLAUSIBLE_SPEED)
+    notes = []
+    for dropped, what in (
+            (~finite, 'a non-finite angle or velocity'),
+            (finite & ~usable, f'an angle outside [{low:.4g}, {high:.4g}] rad (a turn beyond '
+                               f'the joint limits) or a speed above {PLAUSIBLE_SPEED:g} rad/s')):
+        if np.any(dropped):
+            stamps = t[dropped] - t[0]
+            notes.append(f'dropped {np.count_nonzero(dropped)} of {len(t)} joint states with '
+                         f'{what}, stamped {stamps.min():.3f} s to {stamps.max():.3f} s '
+                         'after the first')
+    if not np.any(usable):
+        raise InvalidParameter(recording.source or 'bag',
+                               f'no usable joint state of {recording.joint_name!r}: '
+                               + '; '.join(notes))
+    if np.all(usable):
+        return recording, notes
+    return replace(recording, t=t[usable], theta=theta[usable], omega=omega[usable],
+                   effort=recording.effort[usable],
+                   received=recording.received[usable]), notes
+
+
 def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL,
-            atol=FIT_ATOL):
+            atol=FIT_ATOL, progress=None):
     """
     Fit ``names`` (:class:`FitParameter`) to the recorded angle ``theta`` at times ``t``.
 
@@ -594,9 +648,23 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
     least-squares problem, ``cov = s^2 (J^T J)^-1`` with ``s^2`` the
     residual variance: they assume independent errors of one size, which
     a record's noise is only roughly.
+
+    Raises :class:`InvalidParameter` (of ``--fit``) with fewer than
+    :data:`FIT_SAMPLES_PER_UNKNOWN` samples an unknown, or when the
+    Jacobian at the solution is rank-deficient (:data:`FIT_RANK_TOLERANCE`);
+    warns (``warnings`` of the result) where the standard error of the
+    inertia or the viscosity exceeds its value (not the zero offset's,
+    which may well be zero). ``progress(integrations, rms)``, if given,
+    hears of every integration.
     """
     t = np.asarray(t, dtype=float)
     theta = np.asarray(theta, dtype=float)
+    needed = FIT_SAMPLES_PER_UNKNOWN * (len(names) + 2)
+    if len(t) < needed:
+        raise InvalidParameter('--fit', f'{", ".join(map(str, names))} and the start state '
+                                        f'(theta, omega) are {len(names) + 2} unknowns: the '
+                                        f'fit needs {needed} joint states from the run\'s '
+                                        f'start, the run has {len(t)}')
     initial = {FitParameter.INERTIA: dynamics.inertia, FitParameter.VISCOSITY: dynamics.viscosity,
                FitParameter.ZERO_OFFSET: 0.0}
     # Every unknown is base + scale * x; x starts at 1 for the physical
@@ -627,9 +695,15 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
 
     evaluations = [0]
 
+    def told(values):
+        if progress is not None:
+            progress(evaluations[0], float(np.sqrt(np.mean(values ** 2))))
+
     def fun(x):
         evaluations[0] += 1
-        return residuals(x)[0]
+        values = residuals(x)[0]
+        told(values)
+        return values
 
     def jac(x):
         # Forward differences, every unknown in one integration of the batch.
@@ -638,6 +712,7 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
         rows = np.vstack([x] + [x + np.eye(len(x))[k] * steps[k] for k in range(len(x))])
         evaluations[0] += 1
         values = residuals(rows)
+        told(values[0])
         return ((values[1:] - values[0]) / steps[:, None]).T
 
     lower = np.where(relative, 1e-6, -np.inf)
@@ -647,12 +722,23 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
     after = result.fun
     variance = float(np.sum(after ** 2)) / max(len(t) - len(unknowns), 1)
     jacobian = jac(result.x)
+    _, singular, directions = np.linalg.svd(jacobian, full_matrices=False)
+    if not singular[-1] > FIT_RANK_TOLERANCE * singular[0]:
+        weights = np.abs(directions[-1])
+        tangled = [str(u) for u, w in zip(unknowns, weights) if w >= 0.3 * weights.max()]
+        raise InvalidParameter('--fit', f'the record does not determine {" and ".join(tangled)}'
+                                        f': the Jacobian of the fit is rank-deficient (singular '
+                                        f'values {singular[-1]:.2g} to {singular[0]:.2g})')
     try:
         covariance = variance * np.linalg.inv(jacobian.T @ jacobian)
         errors = np.sqrt(np.clip(np.diag(covariance), 0.0, None)) * scale
     except np.linalg.LinAlgError:
         errors = np.full(len(unknowns), math.inf)
     values = base + result.x * scale
+    warnings = [f'fit: the standard error of {p} ({e:.2g} {FIT_UNITS[p]}) exceeds its value '
+                f'({v:.2g} {FIT_UNITS[p]}): the record barely determines it'
+                for p, v, e in zip(names, values, errors)
+                if p is not FitParameter.ZERO_OFFSET and not e <= abs(v)]
     model = model_of(result.x)[1][0]
     rms_before, max_before = deviation(before, 0.0)
     rms_after, max_after = deviation(after, 0.0)
@@ -664,7 +750,7 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
         residual_std=math.sqrt(variance), evaluations=evaluations[0],
         converged=bool(result.success), message=str(result.message),
         start_theta=float(values[-2]), start_omega=float(values[-1]),
-        start_errors=(float(errors[-2]), float(errors[-1])))
+        start_errors=(float(errors[-2]), float(errors[-1])), warnings=warnings)
 
 
 def fitted_dynamics(dynamics, fit):
@@ -677,17 +763,22 @@ def fitted_dynamics(dynamics, fit):
 # Everything at once
 # --------------------------------------------------------------------------
 
-def analyse_recording(recording, config, settings=None, fit=(), params_source='defaults'):
+def analyse_recording(recording, config, settings=None, fit=(), params_source='defaults',
+                      fit_progress=None):
     """
     Measure a :class:`Recording` against ``config`` (a RigConfig); return a :class:`BagAnalysis`.
 
     ``settings`` are the monitor's (:class:`MonitorSettings`, default its
-    defaults); ``fit`` the :class:`FitParameter` to fit (none: no fit).
+    defaults); ``fit`` the :class:`FitParameter` to fit (none: no fit),
+    ``fit_progress`` the ``progress`` of :func:`fit_rig`. Joint states it
+    cannot use are dropped first (:func:`usable_samples`), with a note.
     Raises :class:`InvalidParameter` when there is nothing to analyse.
     """
     settings = settings or MonitorSettings.from_parameters()
     geometry, dynamics = config.geometry, config.dynamics
+    recording, dropped = usable_samples(recording, dynamics)
     theta_d, theta_d_source, schedule, command_start, notes = command_of(recording, config)
+    notes[:0] = dropped
     if recording.recovered:
         notes.insert(0, f'the bag was cut short ({recording.recovered})')
     if not dynamics.theta_min < theta_d < dynamics.theta_max:
@@ -739,5 +830,7 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
         monitor=settings, model_t=t - t[0], model_theta=model_theta, model_rms=model_rms,
         model_max=model_max, recording=recording, notes=notes)
     if fit:
-        analysis.fit = fit_rig(geometry, dynamics, schedule, t, theta, omega_start, fit)
+        analysis.fit = fit_rig(geometry, dynamics, schedule, t, theta, omega_start, fit,
+                               progress=fit_progress)
+        analysis.notes.extend(analysis.fit.warnings)
     return analysis

@@ -13,13 +13,17 @@ rest, and the deviation of eq:peq, re-simulated from the run's start
 under the recorded tensions, from the record. ``--fit`` fits inertia,
 viscosity and an encoder zero offset; ``--write-params`` writes the
 parameter file with the fitted values. Exit status 0 on a report
-(whatever its verdict), 2 with one line on bad input.
+(whatever its verdict), 2 with one line on bad input. Every output path
+is checked before the bag is read; every file is written whole or not at
+all (:mod:`musculo_ros.tools.output_files`), and the JSON is strict.
+Joint states the analysis cannot use (non-finite, or beyond any rig:
+:func:`musculo_ros.core.run_analysis.usable_samples`) are dropped with a
+note. A fit shows its progress on a terminal.
 
 The Python API for the demo: :func:`analyse_bag` and :func:`format_table`.
 """
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -30,20 +34,25 @@ from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.run_analysis import (analyse_recording, FIT_UNITS, FitParameter,
                                            fitted_dynamics, MonitorSettings, parse_fit_names)
 from musculo_ros.tools.bags import read_run
+from musculo_ros.tools.output_files import (check_output_directory, check_output_file,
+                                            json_text, NotJsonNumber, write_atomically)
+from musculo_ros.tools.progress import progress_bar
 import yaml
 
 PROG = 'analyze_bag'
 SUMMARY_FILE = 'analysis.json'
 
 
-def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1'):
+def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1',
+                fit_progress=None):
     """
     Read the bag at ``path`` and return its :class:`BagAnalysis`.
 
     The rig is ``config`` (a RigConfig), or else the case of
     ``params_file``, or else the nodes' defaults; the monitor's parameters
     (``tolerance``, ``settle_window`` ...) come from ``params_file`` where
-    it gives them. ``fit``: :class:`FitParameter` names to fit (none: no fit).
+    it gives them. ``fit``: :class:`FitParameter` names to fit (none: no fit);
+    ``fit_progress(integrations, rms)`` hears of each integration of the fit.
     Raises :class:`InvalidParameter` (one line) on bad input.
     """
     values = {} if params_file is None else load_parameter_file(params_file)
@@ -57,7 +66,8 @@ def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1'
     settings = MonitorSettings.from_parameters(values)
     fit = tuple(FitParameter(name) for name in fit)
     recording = read_run(path, joint_name=joint_name)
-    return analyse_recording(recording, config, settings, fit=fit, params_source=source)
+    return analyse_recording(recording, config, settings, fit=fit, params_source=source,
+                             fit_progress=fit_progress)
 
 
 def fitted_parameters(analysis, params_file=None):
@@ -105,15 +115,14 @@ def write_parameter_file(path, analysis, params_file=None):
                       'encoder.zero_offset of the encoder parameter file.')
     text = '\n'.join(header) + '\n' + yaml.safe_dump(document, sort_keys=False)
     try:
-        with open(path, 'x', encoding='utf-8') as stream:
-            stream.write(text)
+        # The file must load as the nodes load it before it takes the name.
+        write_atomically(path, lambda stream: stream.write(text), overwrite=False,
+                         check=config_from_file)
     except FileExistsError:
         raise InvalidParameter('--write-params', f'{path} exists: not overwritten') from None
     except OSError as error:
         raise InvalidParameter('--write-params',
                                f'cannot write {path}: {error.strerror}') from None
-    # The file must load as the nodes load it.
-    config_from_file(path)
     return path
 
 
@@ -124,11 +133,11 @@ def write_outputs(directory, analysis):
     ``analysis.json`` (what ``--json`` prints) and the three figures of
     :func:`write_figures`.
     """
+    text = json_text(analysis.as_dict(), indent=1)
     try:
         os.makedirs(directory, exist_ok=True)
-        summary = os.path.join(directory, SUMMARY_FILE)
-        with open(summary, 'w', encoding='utf-8') as stream:
-            json.dump(analysis.as_dict(), stream, indent=1, allow_nan=False)
+        summary = write_atomically(os.path.join(directory, SUMMARY_FILE),
+                                   lambda stream: stream.write(text))
     except OSError as error:
         raise InvalidParameter('--out', f'cannot write into {directory}: '
                                         f'{error.strerror}') from None
@@ -197,25 +206,35 @@ def main(argv=None):
             if not fit or fit == (FitParameter.ZERO_OFFSET,):
                 raise InvalidParameter('--write-params',
                                        'needs --fit with inertia or viscosity')
-            if os.path.exists(args.write_params):
-                raise InvalidParameter('--write-params',
-                                       f'{args.write_params} exists: not overwritten')
-        analysis = analyse_bag(args.bag, params_file=args.params_file, fit=fit,
-                               joint_name=args.joint_name)
+            check_output_file('--write-params', args.write_params, overwrite=False)
+        if args.out is not None:
+            check_output_directory('--out', args.out)
+        with progress_bar(unit=' integrations', description=f'{PROG} fit') as bar:
+            def fit_progress(integrations, rms):
+                bar.set_postfix_str(f'RMS deviation {rms:.3e} rad', refresh=False)
+                bar.update(integrations - bar.n)
+            analysis = analyse_bag(args.bag, params_file=args.params_file, fit=fit,
+                                   joint_name=args.joint_name, fit_progress=fit_progress)
+        document = analysis.as_dict()
+        json_text(document)  # nothing is written unless all of it is JSON
+        # The files that may be replaced first, the one never replaced last.
+        written = write_outputs(args.out, analysis) if args.out is not None else []
         if args.write_params is not None:
             write_parameter_file(args.write_params, analysis, args.params_file)
-        written = write_outputs(args.out, analysis) if args.out is not None else []
     except InvalidParameter as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
     except RuntimeError as error:  # the model could not be integrated (run_analysis.simulate)
         print(f'{PROG}: error: {args.bag}: {error}', file=sys.stderr)
         return 1
+    except NotJsonNumber as error:
+        print(f'{PROG}: error: {args.bag}: the summary cannot be written: {error}',
+              file=sys.stderr)
+        return 1
     if args.json:
-        document = analysis.as_dict()
         document['written_params'] = args.write_params
         document['written'] = written
-        print(json.dumps(document, allow_nan=False))
+        print(json_text(document))
     else:
         print(format_summary(analysis))
         for path in written + ([args.write_params] if args.write_params is not None else []):

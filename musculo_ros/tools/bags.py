@@ -51,9 +51,10 @@ def read_run(path, joint_name='joint1'):
     """
     Read the run recorded in the bag at ``path`` for joint ``joint_name``.
 
-    Returns a :class:`Recording`. Joint states without our joint, or with
-    a non-finite angle or velocity for it, are skipped (as the monitor
-    drops them); an effort that is absent or not finite is NaN.
+    Returns a :class:`Recording`. Joint states without our joint are
+    skipped; those with a non-finite angle or velocity are kept, for the
+    analysis to drop and count (:func:`musculo_ros.core.run_analysis.usable_samples`);
+    an effort that is absent or not finite is NaN.
     """
     bag = pathlib.Path(path)
     if not bag.exists():
@@ -224,8 +225,6 @@ def _joint_sample(message, joint_name):
     if len(message.position) <= index or len(message.velocity) <= index:
         return None
     theta, omega = float(message.position[index]), float(message.velocity[index])
-    if not (math.isfinite(theta) and math.isfinite(omega)):
-        return None
     effort = float(message.effort[index]) if len(message.effort) > index else math.nan
     return _stamp_seconds(message.header.stamp), theta, omega, effort
 

@@ -48,6 +48,7 @@ from musculo_ros.core.model import commanded_tensions, potential
 from musculo_ros.core.rig_layout import rig_layout
 from musculo_ros.core.stability import equilibria as find_equilibria
 from musculo_ros.core.stability import resolve_theta0, theorem_interval as guaranteed_interval
+from musculo_ros.tools.output_files import write_atomically
 import numpy as np
 
 DPI = 300
@@ -82,8 +83,8 @@ def _new_figure(size_in):
 
 
 def _save(figure, path):
-    figure.savefig(path, dpi=DPI, format='png', pil_kwargs={'optimize': True})
-    return os.fspath(path)
+    return write_atomically(path, lambda stream: figure.savefig(
+        stream, dpi=DPI, format='png', pil_kwargs={'optimize': True}), binary=True)
 
 
 def _check_path(path):

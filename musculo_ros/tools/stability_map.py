@@ -27,6 +27,7 @@ from musculo_ros.core.config import config_from_file
 from musculo_ros.core.design_map import (check_sweep, design_map, joint_range_angles, Region,
                                          runs)
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.tools.output_files import check_output_file, write_atomically
 import numpy as np
 
 _COLOURS = {Region.INVALID_GEOMETRY: '#ffffff', Region.TENSION_NOT_POSITIVE: '#8c8c8c',
@@ -80,8 +81,10 @@ def _parse_sweep(sweep):
 def _check(args):
     if min(args.grid) < 2 or max(args.grid) > MAX_GRID:
         raise InvalidParameter('--grid', f'N and M must lie in [2, {MAX_GRID}], got {args.grid}')
-    if args.out is not None and not args.out.endswith('.png'):
-        raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
+    if args.out is not None:
+        if not args.out.endswith('.png'):
+            raise InvalidParameter('--out', f'must name a .png file, got {args.out}')
+        check_output_file('--out', args.out)
 
 
 def main(argv=None):
@@ -194,7 +197,7 @@ def draw(config, result, path, source=''):
     name = source.rsplit('/', 1)[-1]
     axes.set_title(f'{name}: $F_1$ = {config.control.muscle1_tension:g} N, '
                    f'max {config.control.max_tension:g} N', fontsize=7)
-    figure.savefig(path)
+    write_atomically(path, lambda stream: figure.savefig(stream, format='png'), binary=True)
 
 
 if __name__ == '__main__':
