@@ -17,7 +17,7 @@ TRUE_INERTIA, TRUE_VISCOSITY = 5.0e-3, 0.12
 
 @pytest.fixture(scope='module')
 def rig_run(config_dir):
-    """A sim_rig-like run of the stable rig case with another inertia and damping: arrays."""
+    """Simulate a sim_rig-like run of the stable rig case, another inertia and damping."""
     config = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
     tensions = commanded_tensions(config.geometry, config.theta_d,
                                   config.control.muscle1_tension, config.control.max_tension)
@@ -52,7 +52,7 @@ def write_run(path, run, samples=slice(None), **changes):
 
 @pytest.fixture(scope='module')
 def rig_bag(tmp_path_factory, rig_run):
-    """The bag of :func:`rig_run`."""
+    """Write the bag of :func:`rig_run`."""
     return write_run(tmp_path_factory.mktemp('bags') / 'rig', rig_run)
 
 
@@ -150,8 +150,8 @@ def test_the_summary_table_of_several_runs(rig_bag, config_dir):
     assert 'converged' in lines[2]
 
 
-def test_absurd_angles_are_dropped_with_a_note_and_every_output_is_json(rig_run, config_dir,
-                                                                         tmp_path, capsys):
+def test_absurd_angles_are_dropped_with_a_note_and_every_output_is_json(
+        rig_run, config_dir, tmp_path, capsys):
     theta = rig_run['theta'].copy()
     theta[500:] = 1e300  # finite, but no rig's angle
     bag = write_run(tmp_path / 'absurd', rig_run, theta=theta)

@@ -255,7 +255,7 @@ def test_the_fit_recovers_inertia_and_viscosity_within_its_errors(paper_config, 
 
 
 def _at_rest(config, noise, samples=200):
-    """A record of the link resting at theta_d under the command, with angle noise (rad)."""
+    """Return a record of the link at rest at theta_d under the command, noise in rad."""
     t = np.arange(samples) * 0.01
     theta = config.theta_d + np.random.default_rng(15).normal(0.0, noise, samples)
     schedule = TensionSchedule(np.array([-math.inf]), command(config)[None, :])

@@ -65,6 +65,9 @@ def test_text_output_names_the_sweep_and_the_regions(config_dir):
     (['--sweep', 'd1', '0.1', '0.2', '--grid', '1', '10'],
      '--grid: N and M must lie in [2, 2000]'),
     (['--sweep', 'd1', '0.1', '0.2', '--out', 'map.jpg'], '--out: must name a .png file'),
+    # Refused before the map is computed, not after.
+    (['--sweep', 'd1', '0.1', '0.2', '--out', '/nonexistent/map.png'],
+     '--out: cannot write /nonexistent/map.png: no directory /nonexistent'),
 ])
 def test_bad_input_is_one_line_and_exit_2(config_dir, capsys, arguments, message):
     # In this process (main() as the console script calls it): a process each

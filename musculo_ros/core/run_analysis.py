@@ -26,6 +26,10 @@ Pure numpy/scipy on arrays (no ROS, no bag library): a
   the recorded angle by ``scipy.optimize.least_squares``
   (:func:`fit_rig`), with standard errors from the Jacobian.
 
+Joint states with a non-finite angle or velocity, or with one no rig
+sends (:data:`PLAUSIBLE_ANGLE_MARGIN`, :data:`PLAUSIBLE_SPEED`), are dropped
+first, with a note of how many and when (:func:`usable_samples`).
+
 Setpoints carry no stamp: a setpoint is put on the joint states' clock
 at the stamp of the first joint state the bag received after it, and,
 where the joint states carry effort, moved to just before the first one
@@ -663,7 +667,7 @@ def fit_rig(geometry, dynamics, schedule, t, theta, omega0, names, rtol=FIT_RTOL
     if len(t) < needed:
         raise InvalidParameter('--fit', f'{", ".join(map(str, names))} and the start state '
                                         f'(theta, omega) are {len(names) + 2} unknowns: the '
-                                        f'fit needs {needed} joint states from the run\'s '
+                                        f"fit needs {needed} joint states from the run's "
                                         f'start, the run has {len(t)}')
     initial = {FitParameter.INERTIA: dynamics.inertia, FitParameter.VISCOSITY: dynamics.viscosity,
                FitParameter.ZERO_OFFSET: 0.0}

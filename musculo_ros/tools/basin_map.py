@@ -153,10 +153,10 @@ def _epsilon_study(config, analysis, args):
     runs = epsilon_study(config, analysis.tensions, t_end=args.t_end)
     if args.json:
         print(json_text({'params_file': args.params_file, 'theta0': config.theta0,
-                          't_end': args.t_end,
-                          'runs': [{k: (None if isinstance(v, float) and math.isnan(v) else v)
-                                    for k, v in dataclasses.asdict(run).items()}
-                                   for run in runs]}))
+                         't_end': args.t_end,
+                         'runs': [{k: (None if isinstance(v, float) and math.isnan(v) else v)
+                                   for k, v in dataclasses.asdict(run).items()}
+                                  for run in runs]}))
         return 0
     print(f'basin_map: the limit epsilon -> 0 of eq:peq from theta0 = {config.theta0:.6f} rad '
           f'over {args.t_end:g} s ({args.params_file})')
