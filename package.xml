@@ -33,6 +33,7 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>canopen-pip</exec_depend>
   <exec_depend>python3-cantools-pip</exec_depend>

@@ -54,6 +54,7 @@ RUN_TIME = {
     'canopen': Dependency(('canopen-pip',), ('canopen',)),
     'cantools': Dependency(('python3-cantools-pip',), ('cantools',)),
     'rosbags': Dependency(('python3-rosbags-pip',), ('rosbags',)),
+    'tqdm': Dependency(('python3-tqdm',), ('tqdm',)),
     'mcap': Dependency((), ('mcap',), why='pip only: rosdistro has no key for mcap '
                                           '(mcap-ros2-support is another package)'),
 }
