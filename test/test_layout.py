@@ -25,7 +25,8 @@ CAN_MODULES = ('bus', 'cia406', 'protocols', 'sim_encoder')
 NODE_MODULES = ('commander', 'encoder_driver', 'entry_points', 'node_support', 'recorder',
                 'shutdown', 'sim_rig', 'stability_monitor', 'topics')
 TOOL_MODULES = ('analyze_bag', 'arguments', 'bags', 'basin_map', 'closed_loop', 'closed_loop_demo',
-                'domains', 'figures', 'stability_map', 'stability_report')
+                'domains', 'figures', 'output_files', 'progress', 'stability_map',
+                'stability_report')
 TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
                        'monitor_rules', 'ramp', 'encoder', 'batch', 'basin', 'penalty_limit',
                        'recording', 'rig_layout', 'design_map', 'run_analysis', 'mujoco_rig')

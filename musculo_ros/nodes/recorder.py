@@ -10,8 +10,9 @@ with the Jazzy message definitions: ``ros2 bag info`` and ``ros2 bag play``
 on a ROS machine take it, and ``analyze_bag`` reads it.
 
 The package's own topics are subscribed at once, with the QoS of the wire
-contract, so that nothing sent after the recorder started is missed; any
-other topic when a publisher of it appears. Every subscription follows
+contract, so that whatever a publisher sends once DDS has matched it to the
+recorder (about a second after either starts) reaches the bag; any other
+topic when a publisher of it appears. Every subscription follows
 rosbag2's rule for its publishers' QoS (:mod:`musculo_ros.core.recording`):
 latched ``/theta_d`` is taken transient local, a best-effort publisher is
 served best effort. The QoS each publisher offered goes into the bag.

@@ -14,8 +14,10 @@ and scipy load. The rules:
   stack and exits with status 1, and a second signal ends it at once.
 
 A thread woken through :func:`signal.set_wakeup_fd` does this, so it
-works even while the main thread is busy in C code, where a Python
-signal handler would wait.
+works even while the main thread is busy in C code that releases the
+interpreter lock (a sleep, a wait, I/O), where a Python signal handler
+would wait. C code that holds the lock throughout stops every thread, this
+one too: only SIGKILL ends such a process.
 """
 
 import faulthandler
