@@ -422,10 +422,12 @@ with a CPU hog beside them. Each cause of a failure was removed rather than tole
   test injects another session's `diverged` verdict every 50 ms into both stable cases
   over DDS; the verdicts stay their own.
 - **A simulation that stopped publishing.** Where the link rests on a joint limit the
-  penalty of eq:peq is stiff. No callback of `sim_rig` integrates for more than 50 ms
-  (`PenalisedRig.advance` takes a deadline), and a simulation that falls more than
-  0.25 s of wall time behind slows its simulated time down instead of skipping samples,
-  and logs by how much.
+  penalty of eq:peq is stiff. No callback of `sim_rig` integrates and publishes for
+  more than 50 ms (beyond one step and one sample; `PenalisedRig.advance` takes a
+  deadline) nor publishes more than 500 samples (`MAX_BURST`), and a simulation that
+  falls more than 0.25 s of wall time behind (a stiff contact, a loaded machine, or
+  more samples a second than rclpy can publish) slows its simulated time down instead
+  of skipping samples, and logs by how much.
 - **More messages than 2 cores carry.** Each rclpy callback costs far more than the
   publish behind it. `/clock` goes out at most `clock_rate` (100) times a wall second,
   `sim_rig` publishes its joint states in bursts (`wake_rate`), and the demo and the
@@ -443,22 +445,74 @@ with a CPU hog beside them. Each cause of a failure was removed rather than tole
 ## Stopping
 
 Every node stops on SIGINT or SIGTERM at any moment of its life, with exit status 0, as
-`ros2 launch` stops it (`musculo_ros/nodes/shutdown.py`):
+`ros2 launch` stops it (`musculo_ros/nodes/shutdown.py`, tested in
+`test/test_shutdown.py` and `test/test_entry_points.py`):
 
 - the executables take the two signals over before they import rclpy, numpy or scipy,
-  and a signal before the node has started ROS ends it at once;
+  and a signal before the node has started ROS ends it at once, with status 0;
 - after that a signal ends the spin loop between callbacks (rclpy's own handler would
   shut the context down in the middle of a callback);
-- a node still running 1.5 s after the signal prints every thread's stack and exits with
-  status 1, and a second signal ends it at once: no node outlives a stop by more than
-  2 s. A thread woken by the signal itself does this, so it works while the main thread
-  is busy in C code. `kill -USR1 <pid>` prints the stacks at any time.
+- **the forced exit**: a node still running 1.5 s (`shutdown.GRACE`) after the signal
+  prints `still running 1.5 s after SIGTERM; stacks follow, exiting` and every thread's
+  stack, and exits with status 1. A test holds a node in a callback (in `time.sleep`,
+  and in a Python loop) and sees it end so by itself; exit 0 with no stacks means it
+  stopped within the grace;
+- **a second signal** ends a stopping node at once: `second SIGINT: exiting now`, exit
+  status 1, no stacks;
+- **`kill -USR1 <pid>`** prints every thread's stack at any time; the node goes on (a
+  test does it to a stuck node and to a working `sim_rig`, which then stops with 0 on
+  SIGINT).
+
+The forced exit and the second signal are handled by a thread that the signal wakes,
+so they work while the main thread waits or sleeps, does I/O, or runs Python code, and
+in C code that releases the GIL. C code that holds the GIL (a long call into a compiled
+numba function, which this package makes only in `basin_map`'s chunks, never in a node)
+keeps that thread from running as well: then only SIGKILL ends the process.
+
+The recorder keeps the same grace: on a stop it takes what is still queued for at most
+0.5 s, then closes the bag, which has at most a second of messages left to write (see
+[nodes.md](nodes.md#recording-recorder)). Measured on the AMD EPYC (2 cores, load 5–6),
+sim_rig at 1 kHz, 7 runs each of mcap and sqlite3: the bag closed and logged 0.52–0.59 s
+after SIGINT, and every run exited 0, none by the forced exit.
+
+The command-line tools (`stability_report`, `basin_map`, `stability_map`,
+`analyze_bag`, started as `ros2 run` starts them) end on SIGINT or SIGTERM at once
+with status 128 + the signal (130, 143) and no traceback. `basin_map` runs its grid in
+chunks of about a quarter of a second, so a signal ends it within one chunk even on a
+large grid. `closed_loop_demo` takes the signals over once it starts nodes, so that it
+stops them first.
 
 The interpreter's own start, before the first line of the package runs, is Python's
-default (a SIGINT there ends the process with `KeyboardInterrupt`). The harness of the
-demo and the tests starts the nodes with both signals blocked, so a signal sent then
-waits for the node's handler; a test stops every node at random moments of its start,
-many times.
+default: a SIGINT there may end the process killed by SIGINT with no output, or with
+exit status 1 and a `KeyboardInterrupt` traceback (or 0, if the package already had the
+signal). The harness of the demo and the tests starts the nodes with both signals
+blocked, so a signal sent then waits for the node's handler; a test stops every node at
+random moments of its start, many times.
+
+## Portability: what was run where
+
+The numba engine and the NumPy engine of `basin_map`, and plain floats against NumPy or
+scipy, are different compiled code: a compiler may fuse multiply-adds and a maths
+library may be vectorised on one CPU and not on another (on an Intel Xeon with
+AVX-512 the two engines' step counts of one trajectory were 1857 and 1855). So no
+test asserts bit equality between two code paths; what is guaranteed, and tested:
+
+- the compiled engine's step counts within 5 % + 2 of the NumPy engine's (rejected
+  steps within 5 % of the tried + 2), and the end states of both within 1e-5 rad and
+  1e-4 rad/s of the reference (`PenalisedRig`, DOP853 at rtol 1e-10) and of each other;
+- closed forms computed two ways (the plain-float right-hand side against the model's
+  `acceleration`, the model, the rig's layout, the MuJoCo rig, the design map) equal to
+  1e-12 of the size of the terms summed;
+- bit equality only where the same code runs twice (determinism), and no numba cache
+  on disk (a cache could hand one CPU's code to another).
+
+Runs of the 12 numerical test files (204 tests), on the AMD EPYC: as they are, with
+`NUMBA_CPU_NAME=generic`, with `NUMBA_DISABLE_JIT=1`, with `NUMBA_CPU_NAME=skylake-avx512`
+(a weak check: this CPU has no AVX-512, so the code ran only because it holds no
+AVX-512 instruction), and with a pytest plugin that moves NumPy's sin, cos and exp by
+up to 4 ULP: all 204 passed in each. The whole suite with `NUMBA_CPU_NAME=generic`:
+711 of 711 passed before the changes of issues 14 and 15; the run of the current tree
+is still to be entered here.
 
 ## Soaking
 
