@@ -12,7 +12,7 @@ SOURCES := $(shell find musculo_ros config launch resource -type f -not -name '*
 # Run inside the install tree, as `source install/setup.bash` does for a ROS user.
 IN_INSTALL := source $(BIN)/activate && source install/setup.bash &&
 
-.PHONY: venv build test demo report bench docs soak clean
+.PHONY: venv build test demo report bench docs soak portability clean
 
 venv: $(STAMP)
 
@@ -61,6 +61,11 @@ docs: venv
 # a CPU hog, into log/soak-<date>/ (settings: see the header of scripts/soak.sh).
 soak: build
 	$(IN_INSTALL) bash scripts/soak.sh
+
+# Not part of `make test`: the numerical tests with numba compiling for another
+# CPU, with numba off, and with NumPy's maths rounding otherwise (scripts/portability.sh).
+portability: build
+	$(IN_INSTALL) bash scripts/portability.sh
 
 clean:
 	rm -rf build install log
