@@ -506,13 +506,22 @@ test asserts bit equality between two code paths; what is guaranteed, and tested
 - bit equality only where the same code runs twice (determinism), and no numba cache
   on disk (a cache could hand one CPU's code to another).
 
-Runs of the 12 numerical test files (204 tests), on the AMD EPYC: as they are, with
-`NUMBA_CPU_NAME=generic`, with `NUMBA_DISABLE_JIT=1`, with `NUMBA_CPU_NAME=skylake-avx512`
-(a weak check: this CPU has no AVX-512, so the code ran only because it holds no
-AVX-512 instruction), and with a pytest plugin that moves NumPy's sin, cos and exp by
-up to 4 ULP: all 204 passed in each. The whole suite with `NUMBA_CPU_NAME=generic`:
-711 of 711 passed before the changes of issues 14 and 15; the run of the current tree
-is still to be entered here.
+What was run, on the AMD EPYC (2 cores), at commit 1046209:
+
+- `make portability` (`scripts/portability.sh`): the 12 numerical test files (212
+  tests) as built, with `NUMBA_CPU_NAME=generic`, with `NUMBA_DISABLE_JIT=1`, and with
+  NumPy's sin, cos and exp off by up to 4 ULP (`scripts/ulp_noise.py`, a pytest plugin:
+  the offset a fixed function of the argument's bits, as a real library's error is):
+  212 of 212 passed in each. The old engine-comparison tests failed under the last two,
+  as they had failed on an Intel Xeon with AVX-512 (steps 318 against 305, 2183
+  against 2168).
+- `NUMBA_CPU_NAME=generic make test` from a fresh clone: 854 of 854 passed (546 s).
+- Earlier, on the numerical files alone, `NUMBA_CPU_NAME=skylake-avx512` passed too: a
+  weak check, since this CPU has no AVX-512 and the code ran only because it holds no
+  AVX-512 instruction.
+
+No Intel CPU was at hand: the Xeon's failure is reproduced by the two perturbations
+above, not by the Xeon itself.
 
 ## Soaking
 
