@@ -348,8 +348,17 @@ def test_a_bag_that_cannot_be_written_ends_the_recorder_by_itself(observer, tmp_
     held = re.search(r'\]: recorded \d+ messages into [^;]*/joint_states (\d+)[,;]', last)
     assert held and int(held.group(1)) == len(recording.t), last
     assert re.search(r'; lost, received but not on the file: [^;]*/joint_states [1-9]', last)
-    with AnyReader([tmp_path / 'bag'], default_typestore=TYPESTORE) as reader:
-        (joint_states,) = [c for c in reader.connections if c.topic == '/joint_states']
-        assert joint_states.msgcount == len(recording.t)  # metadata.yaml says so too
+    if (tmp_path / 'bag' / 'metadata.yaml').exists():
+        # Room for the summary after the last whole chunk: a complete bag, which any
+        # rosbag2 reader opens, with metadata.yaml saying what it holds.
+        assert 'no room for the mcap summary' not in last
+        with AnyReader([tmp_path / 'bag'], default_typestore=TYPESTORE) as reader:
+            (joint_states,) = [c for c in reader.connections if c.topic == '/joint_states']
+            assert joint_states.msgcount == len(recording.t)  # metadata.yaml says so too
+    else:
+        # The last whole chunk ended too near the limit for the summary: the bag is
+        # left as a killed recorder leaves it, read up to the cut, and the line says so.
+        assert 'no room for the mcap summary: the bag reads as cut short' in last
+        assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early')
     assert np.all(np.diff(recording.t) > 0.0)
     assert np.all(np.isfinite(recording.theta)) and np.all(np.isfinite(recording.omega))

@@ -1,6 +1,7 @@
 """The recorder's decisions and its bag writer, without ROS: QoS rules, bags read back."""
 
 import datetime
+import errno
 import pathlib
 import sqlite3
 import subprocess
@@ -101,6 +102,34 @@ def test_a_bag_that_cannot_grow_keeps_and_counts_what_reached_the_file(tmp_path,
     assert np.array_equal(recording.theta, 0.01 * np.arange(held))
     metadata = (tmp_path / 'bag' / 'metadata.yaml').read_text()
     assert f'message_count: {held}\n' in metadata
+
+
+def test_a_failed_bag_with_no_room_for_its_summary_is_left_cut_short(tmp_path, monkeypatch):
+    now = [0.0]
+    bag = BagWriter(tmp_path / 'bag', Storage.MCAP, flush_period=1.0, clock=lambda: now[0])
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    for k in range(2500):
+        now[0] = 0.001 * k
+        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+    (on_file,) = bag.counts(on_file=True)
+
+    # The disk is full: the write fails, and after the cut back to the last whole
+    # chunk the summary does not fit either.
+    def full():
+        raise OSError(errno.EFBIG, 'File too large')
+    with pytest.raises(InvalidParameter, match='output: cannot write the bag .*File too large'):
+        bag._guard(full)
+    monkeypatch.setattr(bag._writer, 'close', lambda: full())
+    bag.close()
+    assert not bag.summary_written
+    # No metadata.yaml, which would promise a complete file: the bag is what a killed
+    # recorder leaves, read up to the cut, holding exactly what had reached the file.
+    assert not (tmp_path / 'bag' / 'metadata.yaml').exists()
+    cut = read_run(tmp_path / 'bag')
+    assert cut.recovered.startswith('no metadata.yaml, the mcap file ends early')
+    assert len(cut.t) == on_file.count == 2001
+    assert np.array_equal(cut.theta, 0.01 * np.arange(2001))
+    assert [item.count for item in bag.lost()] == [2500 - 2001]
 
 
 def test_what_is_written_reaches_the_file_within_the_flush_period(tmp_path):

@@ -190,6 +190,8 @@ class BagWriter:
         self._flushed_at = clock()
         self.failed = False
         self.closed = False
+        # False once a failed bag had no room left for the mcap summary.
+        self.summary_written = True
         if self.storage is Storage.MCAP:
             self._good_end = self._flush_mcap_file()
 
@@ -337,11 +339,16 @@ class BagWriter:
         try:
             writer.close()
         except _STORAGE_ERRORS:
-            # No room for the summary: the file as it was, and metadata.yaml alone.
             if self.storage is Storage.MCAP:
+                # No room for the summary: the file back at its last whole chunk, as a
+                # killed recorder leaves it, and no metadata.yaml, which would promise
+                # a complete file (a rosbag2 reader then refuses the bag): it reads up
+                # to the cut (analyze_bag), and `ros2 bag reindex` can rebuild it.
                 with contextlib.suppress(OSError):
                     storage.bio.close()
                 os.truncate(storage.path, self._good_end)
+                self.summary_written = False
+                return
             else:
                 with contextlib.suppress(sqlite3.Error):
                     storage.conn.close()

@@ -291,6 +291,9 @@ class Recorder(Node):
         # After a write failure: what the bag holds, and what never reached it.
         lost_text = (f'; lost, received but not on the file: {_per_topic(lost)}'
                      if lost else '')
+        if not self._bag.summary_written:
+            lost_text += ('; no room for the mcap summary: the bag reads as cut short '
+                          '(no metadata.yaml)')
         self.get_logger().info(f'recorded {total} messages into {self._bag.path}: '
                                f'{_per_topic(counts) or "nothing"}{none}{lost_text}')
         return counts
