@@ -104,13 +104,21 @@ def test_a_bag_that_cannot_grow_keeps_and_counts_what_reached_the_file(tmp_path,
     assert f'message_count: {held}\n' in metadata
 
 
-def test_a_failed_bag_with_no_room_for_its_summary_is_left_cut_short(tmp_path, monkeypatch):
+def _bag_on_a_test_clock(path, storage, count, during=None):
+    """Write ``count`` joint states at 1 kHz on the writer's own clock, flushed every second."""
     now = [0.0]
-    bag = BagWriter(tmp_path / 'bag', Storage.MCAP, flush_period=1.0, clock=lambda: now[0])
+    bag = BagWriter(path, storage, flush_period=1.0, clock=lambda: now[0])
     bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    for k in range(2500):
+    for k in range(count):
         now[0] = 0.001 * k
         bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+        if during is not None:
+            during(k)
+    return bag
+
+
+def test_a_failed_bag_with_no_room_for_its_summary_is_left_cut_short(tmp_path, monkeypatch):
+    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.MCAP, 2500)
     (on_file,) = bag.counts(on_file=True)
 
     # The disk is full: the write fails, and after the cut back to the last whole
@@ -133,31 +141,22 @@ def test_a_failed_bag_with_no_room_for_its_summary_is_left_cut_short(tmp_path, m
 
 
 def test_what_is_written_reaches_the_file_within_the_flush_period(tmp_path):
-    now = [0.0]
-    bag = BagWriter(tmp_path / 'bag', Storage.MCAP, flush_period=1.0, clock=lambda: now[0])
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    # 2.5 s at 1 kHz on the writer's clock: some 250 KiB, a quarter of a 1 MiB chunk.
-    for k in range(2500):
-        now[0] = 0.001 * k
-        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+    def read_while_writing(k):
         if k == 1999:
             # Read by another reader while the writer still writes, as after a kill.
             cut = read_run(tmp_path / 'bag')
             assert cut.recovered.startswith('no metadata.yaml, the mcap file ends early')
             assert 1000 <= len(cut.t) <= 2000
             assert np.array_equal(cut.theta, 0.01 * np.arange(len(cut.t)))
+    # 2.5 s at 1 kHz on the writer's clock: some 250 KiB, a quarter of a 1 MiB chunk.
+    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.MCAP, 2500, read_while_writing)
     assert [item.count for item in bag.counts(on_file=True)] == [2001]
     bag.close()
     assert len(read_run(tmp_path / 'bag').t) == 2500
 
 
 def test_a_sqlite3_bag_is_committed_within_the_flush_period(tmp_path):
-    now = [0.0]
-    bag = BagWriter(tmp_path / 'bag', Storage.SQLITE3, flush_period=1.0, clock=lambda: now[0])
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    for k in range(1500):
-        now[0] = 0.001 * k
-        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
+    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.SQLITE3, 1500)
     # Read by another connection while the writer still holds the database.
     committed = read_run(tmp_path / 'bag' / 'bag.db3')
     assert len(committed.t) == 1001
