@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.requirements-installed
 BUILD_STAMP := install/.musculo_ros-built
-SOURCES := $(shell find musculo_ros config launch resource -type f -not -name '*.pyc') \
+SOURCES := $(shell find musculo_ros config launch resource rviz foxglove -type f -not -name '*.pyc') \
            setup.py setup.cfg package.xml
 # Run inside the install tree, as `source install/setup.bash` does for a ROS user.
 IN_INSTALL := source $(BIN)/activate && source install/setup.bash &&
@@ -34,7 +34,7 @@ test: build
 	$(IN_INSTALL) pytest -q test
 
 demo: build
-	$(IN_INSTALL) bash scripts/demo.sh
+	$(IN_INSTALL) bash scripts/demo.sh $(if $(VIEW),--view)
 
 report: build
 	$(IN_INSTALL) for case in config/paper_*.yaml; do install/musculo_ros/lib/musculo_ros/stability_report --params-file $$case; echo; done
@@ -48,6 +48,7 @@ bench: build
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_sim_rig.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_closed_loop_load.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_encoder_driver.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py
 	$(IN_INSTALL) python bench/bench_batch.py
 	$(IN_INSTALL) python bench/bench_mujoco.py
 	$(IN_INSTALL) python bench/readme_tables.py

@@ -15,7 +15,8 @@
 
   <!-- Run time: the nodes, the tools and the launch files. Each key is in
        ros/rosdistro (rosdep/python.yaml or a ROS package); test/test_dependencies.py
-       keeps them in step with requirements.txt. mcap has no key: pip install it. -->
+       keeps them in step with requirements.txt. mcap, foxglove-sdk, dask, distributed and
+       pyarrow (design_sweep) have no key: pip install them. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
@@ -24,10 +25,15 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz2</exec_depend>
+  <exec_depend>rqt_plot</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
@@ -45,6 +51,10 @@
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-msgpack</test_depend>
   <test_depend>python3-mujoco-pip</test_depend>
+  <test_depend>python3-mypy</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>python3-websockets</test_depend>
+  <test_depend>python3-protobuf</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

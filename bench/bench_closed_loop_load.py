@@ -47,7 +47,7 @@ import time
 from ament_index_python.packages import get_package_share_directory
 from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
                      other_cpu_seconds, process_cpu_seconds, utc_now)
-from musculo_ros.core.config import SIM_RIG_PARAMETERS
+from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS
 from musculo_ros.tools.closed_loop import (Interrupted, new_session, NodeProcess, Observer,
                                            ros_arguments)
 import rclpy

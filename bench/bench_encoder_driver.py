@@ -1,7 +1,8 @@
 """
 Load ``encoder_driver`` with a saturated CAN bus: frames lost, latency, CPU.
 
-    python bench/bench_encoder_driver.py [--duration 60] [--rate 9000] [--results FILE]
+    python bench/bench_encoder_driver.py [--duration 60] [--rate 9000] [--floor]
+                                         [--results FILE]
 
 Run inside the install tree. A saturated 1 Mbit/s classical CAN bus
 carries about 7,400 to 9,000 eight-byte frames a second; this offers the
@@ -53,6 +54,14 @@ in-process run of the driver's frame path gives the share of receiving
 and decoding a frame, and of building and publishing a joint state,
 with batches of one frame and of 256.
 
+With ``--floor``, its peer runs beside the driver on the same frames, in
+the same window: rclpy's floor for this path, a bare relay (python-can
+``recv`` on a thread of its own, the counts into a JointState refilled in
+place, ``publish``, on ``/joint_states_floor``: no lifecycle, no checks,
+no unwrapping or velocity), received here as the driver's joint states
+are, with its latency and CPU; the driver's latency over the floor's is
+what the driver adds.
+
 Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and
 ``ROS_DOMAIN_ID`` a random domain in 1..100. The figures are also written,
 with the machine and the date, to section ``encoder_driver`` of the
@@ -99,27 +108,38 @@ PASSIVE_BUFFER = 4 * 1024 * 1024  # bytes asked for the passive receiver's socke
 MICRO_FRAMES = 20000  # frames through the driver's frame path in-process
 RECV_FRAMES = 3000  # frames queued for the timing of the driver bus's recv
 BATCH = MAX_BATCH  # frames per batch of the in-process timing of full batches
+FLOOR_TOPIC = 'joint_states_floor'  # the bare relay's joint states (--floor)
 
 
 class Receiver(Node):
     """Records every joint state (arrival, counts, stamp, sequence) and the driver's status."""
 
-    def __init__(self):
+    def __init__(self, floor=False):
         super().__init__('bench_encoder_driver', start_parameter_services=False)
         self.arrivals = []  # (time.time(), position rad, stamp ns, publication sequence)
+        self.floor_arrivals = []  # the same, of the bare relay (floor)
         self.status = None
         self.status_arrival = None
         self.statuses = 0
         self.joint_states = topics.subscription(self, topics.JOINT_STATES, self._on_joint_state)
+        self.floor_states = (self.create_subscription(
+            JointState, FLOOR_TOPIC, self._on_floor_state, topics.JOINT_STATES_QOS)
+            if floor else None)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
 
     def _on_joint_state(self, message, info):
+        self._take_all(message, info, self.joint_states, self.arrivals)
+
+    def _on_floor_state(self, message, info):
+        self._take_all(message, info, self.floor_states, self.floor_arrivals)
+
+    @staticmethod
+    def _take_all(message, info, subscription, arrivals):
         # Then take what else is waiting, without an executor wait per message: at
         # 9,000 joint states a second one rclpy wait each would make this the bottleneck.
-        subscription = self.joint_states
-        record, wall = self.arrivals.append, time.time
+        record, wall = arrivals.append, time.time
         while True:
             stamp = message.header.stamp
             record((wall(), message.position[0], stamp.sec * 1_000_000_000 + stamp.nanosec,
@@ -302,6 +322,43 @@ while time.monotonic() < end:
 """
 
 
+FLOOR = """
+import math, sys, threading
+import can, rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from musculo_ros.nodes import topics
+channel, port, cob_id = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+per_count = float(sys.argv[4])  # rad a count
+rclpy.init()
+node = rclpy.create_node('bench_encoder_floor', start_parameter_services=False)
+publisher = node.create_publisher(JointState, sys.argv[5], topics.JOINT_STATES_QOS)
+refill = topics.JointStateRefill('joint1', with_effort=False)
+bus = can.Bus(interface='udp_multicast', channel=channel, port=port, hop_limit=0, fd=False,
+              can_filters=[{'can_id': cob_id, 'can_mask': 0x7FF, 'extended': False}])
+def relay():
+    while rclpy.ok():
+        message = bus.recv(0.1)
+        if message is not None:
+            counts = int.from_bytes(message.data[:4], 'little')
+            publisher.publish(refill.fill(message.timestamp, counts * per_count, 0.0))
+threading.Thread(target=relay, name='floor-relay', daemon=True).start()
+executor = SingleThreadedExecutor()
+executor.add_node(node)
+try:
+    executor.spin()
+except KeyboardInterrupt:
+    pass
+"""
+
+
+def start_floor(channel, port):
+    """Start the bare relay (rclpy's floor for the driver's path); return its process."""
+    return subprocess.Popen([sys.executable, '-c', FLOOR, channel, str(port), str(COB_ID),
+                             repr(2.0 * math.pi / COUNTS_PER_REVOLUTION), FLOOR_TOPIC],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
 def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
     """
     Time the driver's frame path in this process: CPU µs of the calling thread per frame.
@@ -343,7 +400,7 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
         def per_frame(step, clock=time.thread_time):
             runs = []
             for _ in range(repeats):
-                driver._velocity.reset()  # the frames' times start again
+                driver._link._velocity.reset()  # the frames' times start again
                 start = clock()
                 for k in range(frames):
                     step(k)
@@ -354,10 +411,10 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
             batches = [messages[k:k + size] for k in range(0, frames, size)]
             runs = []
             for _ in range(repeats):
-                driver._velocity.reset()
+                driver._link._velocity.reset()
                 start = clock()
                 for batch in batches:
-                    driver._on_frames(batch)
+                    driver._link._on_frames(batch)
                 runs.append((clock() - start) / frames * 1e6)
             return float(np.median(runs))
 
@@ -369,9 +426,10 @@ def frame_path_costs(frames=MICRO_FRAMES, repeats=5):
                      lambda k: unpack_message(datagram, replace={'timestamp': 1.0},
                                               check=True))}
         driver._active = False  # _on_frame publishes nothing either way
-        costs['decode_unwrap_velocity_us'] = per_frame(lambda k: driver._on_frame(messages[k]))
-        costs['joint_state_build_us'] = per_frame(
-            lambda k: topics.joint_state_message(1.0 + k, 'joint1', 0.1, 0.2))
+        decode = driver._link._on_frame  # the reader thread's per-frame work
+        costs['decode_unwrap_velocity_us'] = per_frame(lambda k: decode(messages[k]))
+        costs['joint_state_build_us'] = per_frame(  # the driver's: refilled in place
+            lambda k: driver._joint_state.fill(1.0 + k, 0.1, 0.2))
         costs['publish_no_reader_us'] = per_frame(publish)
         sink = subprocess.Popen([sys.executable, '-c', SINK, '120'],
                                 env={**os.environ, 'ROS_DOMAIN_ID': str(domain)},
@@ -415,20 +473,25 @@ def measure(args, channel, port, workdir):
     pid = driver.process.pid
     sender = None
     receiver = None
+    floor = start_floor(channel, port) if args.floor else None
     observed = {'driver_log': str(driver.log_path), 'passive_buffer_bytes': passive.buffer_bytes}
 
     def alive():
         if driver.process.poll() is not None:
             return (f'encoder_driver exited with status {driver.process.returncode}:\n'
                     + '\n'.join(driver.output().splitlines()[-15:]))
+        if floor is not None and floor.poll() is not None:
+            return f'the floor relay exited with status {floor.returncode}'
         return None
 
     try:
         rclpy.init()
-        receiver = Receiver()
+        receiver = Receiver(floor=floor is not None)
         ready = receiver.spin_until(
             lambda: receiver.status is not None and receiver.status.get('active') == 'true'
-            and receiver.joint_states.get_publisher_count() > 0, START_TIMEOUT, alive)
+            and receiver.joint_states.get_publisher_count() > 0
+            and (floor is None or receiver.floor_states.get_publisher_count() > 0),
+            START_TIMEOUT, alive)
         if not ready:
             raise TimeoutError(f'encoder_driver not active and discovered within '
                                f'{START_TIMEOUT:g} s:\n{driver.output()}')
@@ -449,8 +512,10 @@ def measure(args, channel, port, workdir):
             samples.append((time.time(), cpu_seconds(pid)))
 
         times_path = os.path.join(workdir, 'send_times.npy')
-        ours = {os.getpid(), pid}
+        ours = {os.getpid(), pid} | ({floor.pid} if floor is not None else set())
         snapshot, threads_before = process_cpu_seconds(), thread_cpu_seconds(pid)
+        floor_start = cpu_seconds(floor.pid) if floor is not None else 0.0
+        floor_threads_before = thread_cpu_seconds(floor.pid) if floor is not None else {}
         window_start, cpu_start = time.monotonic(), cpu_seconds(pid)
         bench_start = time.process_time()
         sample()
@@ -468,6 +533,11 @@ def measure(args, channel, port, workdir):
         cpu_window = cpu_seconds(pid) - cpu_start
         bench_cpu = time.process_time() - bench_start
         threads_after = thread_cpu_seconds(pid)
+        if floor is not None:
+            observed['floor_cpu_window_s'] = cpu_seconds(floor.pid) - floor_start
+            observed['floor_threads'] = {
+                tid: (name, cpu - floor_threads_before.get(tid, (name, 0.0))[1])
+                for tid, (name, cpu) in thread_cpu_seconds(floor.pid).items()}
         others = other_cpu_seconds(snapshot, process_cpu_seconds(), ours)
         if not finished:
             sender.kill()
@@ -495,6 +565,7 @@ def measure(args, channel, port, workdir):
         observed.update({
             'send_times': np.load(times_path),
             'arrivals': list(receiver.arrivals),
+            'floor_arrivals': list(receiver.floor_arrivals),
             'status_before': status_before,
             'status_after': dict(receiver.status),
             'driver_socket_drops': sum(drops_after.get(i, 0) - drops_before.get(i, 0)
@@ -516,6 +587,9 @@ def measure(args, channel, port, workdir):
             sender.kill()
             sender.wait()
         passive.stop()
+        if floor is not None:
+            floor.terminate()
+            floor.communicate(timeout=10.0)
         if receiver is not None:
             receiver.shutdown()
         rclpy.try_shutdown()
@@ -528,19 +602,51 @@ def measure(args, channel, port, workdir):
     return observed
 
 
+def matched_arrivals(arrivals, send_times):
+    """
+    Return each joint state's frame: ``(table, known, matched, latency ms)``.
+
+    ``table`` holds arrival (s), position (rad) and stamp (ns) a row;
+    ``known`` which rows carry the counts of a frame sent, ``matched``
+    that frame's number, ``latency`` from its send to the arrival here.
+    """
+    table = np.array([row[:3] for row in arrivals], dtype=float).reshape(-1, 3)
+    counts = np.rint(table[:, 1] * COUNTS_PER_REVOLUTION / (2.0 * math.pi)).astype(np.int64)
+    index = counts - FIRST_COUNTS
+    known = (index >= 0) & (index < len(send_times))
+    matched = index[known]
+    latency = (table[known, 0] - send_times[matched]) * 1e3
+    return table, known, matched, latency
+
+
+def floor_figures(observed):
+    """Return the bare relay's figures (``--floor``): rclpy's floor beside the driver."""
+    send_times, window = observed['send_times'], observed['window_s']
+    _, known, matched, latency = matched_arrivals(observed['floor_arrivals'], send_times)
+    threads = sorted(observed['floor_threads'].items(), key=lambda item: -item[1][1])
+    return {
+        'what': ('bare relay: python-can recv on its own thread, a JointState refilled in '
+                 'place, publish; no lifecycle, decoding or velocity'),
+        'joint_states_received': len(observed['floor_arrivals']),
+        'joint_states_matched': int(known.sum()),
+        'joint_states_distinct_frames': len(np.unique(matched)),
+        'latency_send_to_joint_state_ms': spread(latency),
+        'cpu_percent_of_core': 100.0 * observed['floor_cpu_window_s'] / window,
+        'cpu_per_frame_us': 1e6 * observed['floor_cpu_window_s'] / len(send_times),
+        'cpu_threads_percent_of_core': [
+            {'tid': tid, 'name': name, 'percent': 100.0 * cpu / window}
+            for tid, (name, cpu) in threads[:3]],
+    }
+
+
 def figures_of(observed):
     """Return the figures of a run for the results file (units at the end of the keys)."""
     send_times = observed['send_times']
     sent = len(send_times)
-    table = np.array([row[:3] for row in observed['arrivals']], dtype=float).reshape(-1, 3)
     sequences = np.array([row[3] for row in observed['arrivals']], dtype=np.int64)
-    counts = np.rint(table[:, 1] * COUNTS_PER_REVOLUTION / (2.0 * math.pi)).astype(np.int64)
-    index = counts - FIRST_COUNTS
-    known = (index >= 0) & (index < sent)
-    matched = index[known]
+    table, known, matched, latency = matched_arrivals(observed['arrivals'], send_times)
     arrival, stamp = table[known, 0], table[known, 2] * 1e-9
     sent_at = send_times[matched]
-    latency = (arrival - sent_at) * 1e3
     to_driver = (stamp - sent_at) * 1e3
     driver_to_here = (arrival - stamp) * 1e3
     distinct = len(np.unique(matched))
@@ -619,6 +725,8 @@ def figures_of(observed):
         'driver_device_type_warning': observed['device_type_warning'],
         'driver_exit_status': observed['driver_exit_status'],
         'driver_hung': observed['driver_hung'],
+        **({'rclpy_floor': floor_figures(observed)} if 'floor_arrivals' in observed
+           and 'floor_threads' in observed else {}),
     }
 
 
@@ -702,6 +810,15 @@ def print_summary(figures, costs, settings, limit):
           + ', '.join(f'{k[:-3]} {v:.1f}' for k, v in costs.items()))
     print(f'  load average (1, 5, 15 min) at the end of the sending: '
           f'{", ".join(f"{v:.2f}" for v in f["load_average_end_of_sending"])}')
+    if 'rclpy_floor' in f:
+        floor = f['rclpy_floor']
+        s = floor['latency_send_to_joint_state_ms']
+        threads = ', '.join(f'{t["name"]} {t["percent"]:.0f}'
+                            for t in floor['cpu_threads_percent_of_core'])
+        print(f'  rclpy floor beside it ({floor["what"]}): send -> joint state here p50 '
+              f'{s["p50"]:.3f}, p99 {s["p99"]:.3f}, max {s["max"]:.3f} ms; '
+              f'{floor["joint_states_matched"]} matched; CPU {floor["cpu_percent_of_core"]:.1f} '
+              f'% of one core ({floor["cpu_per_frame_us"]:.1f} us a frame; threads: {threads})')
     print(f'  limit: {limit}')
     print(f'  driver stopped with SIGINT, exit status {f["driver_exit_status"]}'
           + (' (hung)' if f['driver_hung'] else ''))
@@ -719,6 +836,9 @@ def main(argv=None):
                         help='seconds of the driver idle, for its base load (default 2)')
     parser.add_argument('--drain', type=float, default=1.0,
                         help='seconds without a new joint state that end the run (default 1)')
+    parser.add_argument('--floor', action='store_true',
+                        help="run rclpy's floor beside the driver: a bare relay of the same "
+                             'frames (see above)')
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
@@ -728,7 +848,8 @@ def main(argv=None):
     chance = random.SystemRandom()
     channel = f'239.74.163.{chance.randint(3, 254)}'
     port = chance.randint(20000, 60000)
-    settings = {'duration_s': args.duration, 'rate_hz': args.rate, 'cob_id': COB_ID,
+    settings = {'duration_s': args.duration, 'rate_hz': args.rate, 'floor': args.floor,
+                'cob_id': COB_ID,
                 'payload': '4-byte little-endian U32 counts, +1 per frame',
                 'interface': 'udp_multicast', 'channel': channel, 'port': port,
                 'hop_limit': 0, 'transport': 'loopback, three processes',

@@ -8,7 +8,7 @@ case (``config/paper_sim_stable.yaml``) under the commanded tensions:
 
 - **Grid against MuJoCo**: bench_batch's grid (200 x 200 initial states,
   theta over the joint range, omega in [-5, 5] rad/s, 10 s each). The rig
-  as a MuJoCo model (:mod:`musculo_ros.core.mujoco_rig`: hinge, virtual
+  as a MuJoCo model (:mod:`musculo_ros.peers.mujoco_rig`: hinge, virtual
   link at theta/2 by a joint equality, routing points as sites, spatial
   tendons, the penalty of eq:peq as clamped affine actuators), RK4 and
   implicitfast, run with ``mujoco.rollout`` on two threads. For each
@@ -47,9 +47,9 @@ from machine import (load_average, machine_info, other_cpu_seconds, process_cpu_
                      utc_now)
 import mujoco
 from mujoco import rollout
-from musculo_ros.core import mujoco_rig
 from musculo_ros.core.batch import integrate_many
 from musculo_ros.core.dynamics import acceleration, PenalisedRig
+from musculo_ros.peers import mujoco_rig
 import numpy as np
 from results import check_source_tree, DEFAULT_PATH, write_section
 from scipy.integrate import solve_ivp

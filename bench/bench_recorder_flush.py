@@ -5,7 +5,7 @@ What the recorder's flush every second costs: bag size and time per message, at 
 
 Run inside the install tree. Writes ``--seconds`` of joint states at 1 kHz
 (a real ``sensor_msgs/msg/JointState`` of one joint, as sim_rig sends it)
-with :class:`musculo_ros.core.recording.BagWriter`, on the writer's own
+with :class:`musculo_ros.bag.writer.BagWriter`, on the writer's own
 clock advanced 1 ms per message (so that the flushes come as at 1 kHz,
 without waiting for them), into each storage:
 
@@ -27,7 +27,8 @@ import tempfile
 import time
 
 from machine import load_average, machine
-from musculo_ros.core.recording import BagWriter, FLUSH_PERIOD, Storage
+from musculo_ros.bag.format import Storage
+from musculo_ros.bag.writer import BagWriter, FLUSH_PERIOD
 import numpy as np
 from rosbags.typesys import get_typestore, Stores
 

@@ -2,7 +2,7 @@
 Time ``sim_rig`` over DDS: publish rate, period jitter, clock accuracy, latency.
 
     python bench/bench_sim_rig.py [--duration 30] [--rate 1000] [--wake-rates 1000 100]
-                                  [--results FILE]
+                                  [--setpoints 50] [--results FILE]
 
 Run inside the install tree. Starts the installed ``sim_rig`` as its own
 process (``real_time_factor`` 1, stamps on the wall clock), once for each
@@ -14,7 +14,10 @@ reports (write and receive times, publication sequence number).
 The rig's effort is the muscle torque -<J(theta), F>: it changes with every
 sample while the joint moves, so a joint state reflects a new setpoint when
 its effort differs from the torque the previous setpoint gives at that
-sample's angle, not merely from the previous sample's effort.
+sample's angle, not merely from the previous sample's effort. The latency
+from a setpoint's publish to the first joint state that reflects it is
+split at that joint state's DDS write in sim_rig (its source timestamp):
+what sim_rig takes to answer, and what the way back to this process adds.
 
 The figures are also written, with the machine and the date, to section
 ``sim_rig`` of the results file (``bench/results.json``, see
@@ -23,13 +26,15 @@ The figures are also written, with the machine and the date, to section
 
 import argparse
 import os
+import random
 import sys
 import time
 
 from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
                      other_cpu_seconds, process_cpu_seconds, utc_now)
-from musculo_ros.core.config import config_from_parameters, wake_plan
+from musculo_ros.core.config import config_from_parameters
 from musculo_ros.core.model import potential_slope
+from musculo_ros.core.sim_schedule import wake_plan
 from musculo_ros.nodes.topics import setpoint_message
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
@@ -42,7 +47,11 @@ from std_msgs.msg import Float64MultiArray
 
 SETPOINTS = ([7.84, 7.03], [7.84, 6.5])
 SETPOINT_COUNT = 50
-SETPOINT_SPACING = 0.1  # s between setpoints
+SETPOINT_SPACING = 0.1  # s between setpoints, plus up to SETPOINT_PHASE
+# A whole number of wake periods apart, the setpoints would all fall at one phase
+# of sim_rig's wake-ups, and the latency would be that phase's: a spread over
+# more than the longest wake period (10 ms at the default wake_rate) samples all.
+SETPOINT_PHASE = 0.02  # s
 SETPOINT_TIMEOUT = 2.0  # s to wait for a setpoint to show before calling it missed
 EFFORT_TOLERANCE = 1e-12  # N m
 DISCOVERY_TIMEOUT = 30.0  # s
@@ -147,7 +156,7 @@ def reflects(geometry, record, tensions):
     return abs(record[EFFORT] - torque(geometry, record[POSITION], tensions)) <= EFFORT_TOLERANCE
 
 
-def measure_latency(recorder, process, geometry):
+def measure_latency(recorder, process, geometry, count=SETPOINT_COUNT):
     """
     Publish the alternating setpoints and time each one until it shows.
 
@@ -157,7 +166,8 @@ def measure_latency(recorder, process, geometry):
     """
     results = []
     previous = [0.0, 0.0]  # the rig is limp until first commanded
-    for index in range(SETPOINT_COUNT):
+    phase = random.Random(19)  # the same spacings in every run
+    for index in range(count):
         tensions = SETPOINTS[index % 2]
         first = len(recorder.records)
         mono, wall = time.monotonic_ns(), time.time_ns()
@@ -179,20 +189,26 @@ def measure_latency(recorder, process, geometry):
             pass
         results.append({'mono': mono, 'wall': wall, 'first': first, 'tensions': tensions,
                         'previous': previous, 'record': found['record']})
-        spacing_end = mono * 1e-9 + SETPOINT_SPACING
+        spacing_end = mono * 1e-9 + SETPOINT_SPACING + phase.uniform(0.0, SETPOINT_PHASE)
         recorder.spin_until(lambda: time.monotonic() >= spacing_end, SETPOINT_TIMEOUT, process)
         previous = tensions
     return results
 
 
 def latency_figures(records, results, geometry):
-    """Return latencies in s (callback, middleware, naive) and a consistency count."""
-    callback, middleware, naive = [], [], []
+    """
+    Return latencies in s (callback, middleware, DDS write, naive) and a consistency count.
+
+    DDS write: from the publish of a setpoint to sim_rig's write of the first
+    joint state that reflects it (both on the system clock).
+    """
+    callback, middleware, written, naive = [], [], [], []
     for result in results:
         record = result['record']
         if record is not None:
             callback.append((record[MONO] - result['mono']) * 1e-9)
             middleware.append((record[RECEIVED] - result['wall']) * 1e-9)
+            written.append((record[SOURCE] - result['wall']) * 1e-9)
         # The naive test: the first sample whose effort differs from the sample before.
         start = result['first']
         for k in range(max(start, 1), len(records)):
@@ -208,7 +224,7 @@ def latency_figures(records, results, geometry):
             if not (reflects(geometry, record, result['tensions'])
                     or reflects(geometry, record, result['previous'])):
                 unexplained += 1
-    return callback, middleware, naive, unexplained
+    return callback, middleware, written, naive, unexplained
 
 
 def print_timing(title, figures, period, cpu):
@@ -280,38 +296,42 @@ def timing_section(figures, period, cpu):
     }
 
 
-def latency_section(results, callback, middleware, naive, unexplained):
+def latency_section(results, callback, middleware, written, naive, unexplained):
     """Return the end-to-end latency figures for the results file."""
     section = {
         'setpoints': len(results),
         'setpoint_spacing_ms': SETPOINT_SPACING * 1e3,
+        'setpoint_spacing_spread_ms': SETPOINT_PHASE * 1e3,
         'not_shown_within_timeout': sum(r['record'] is None for r in results),
         'timeout_s': SETPOINT_TIMEOUT,
         'samples_matching_neither_setpoint': unexplained,
     }
     for name, values in (('publish_to_callback', callback),
                          ('publish_to_dds_receive', middleware),
+                         ('publish_to_dds_write', written),
                          ('naive_effort_change', naive)):
         p50, p99, top = spread(values, 1e3)
         section[name] = {'p50_ms': p50, 'p99_ms': p99, 'max_ms': top}
     return section
 
 
-def print_latency(results, callback, middleware, naive, unexplained):
+def print_latency(results, callback, middleware, written, naive, unexplained):
     """Print the end-to-end latency figures."""
     missed = sum(r['record'] is None for r in results)
     print(f'end-to-end latency, {len(results)} setpoints {SETPOINTS[0]} <-> {SETPOINTS[1]} '
-          f'every {SETPOINT_SPACING * 1e3:.0f} ms: {missed} not shown within '
+          f'every {SETPOINT_SPACING * 1e3:.0f} to {(SETPOINT_SPACING + SETPOINT_PHASE) * 1e3:.0f} '
+          f'ms: {missed} not shown within '
           f'{SETPOINT_TIMEOUT:g} s; {unexplained} samples matching neither setpoint')
     print(f'  {"latency (ms)":<44}{"p50":>8}{"p99":>8}{"max":>8}')
     for name, values in (('publish -> callback of first reflecting', callback),
                          ('publish -> DDS receive of it (system clock)', middleware),
+                         ('publish -> its DDS write in sim_rig', written),
                          ('naive: effort != previous sample (theta moves)', naive)):
         p50, p99, top = spread(values, 1e3)
         print(f'  {name:<44}{p50:8.3f}{p99:8.3f}{top:8.3f}')
 
 
-def run_once(rate, wake_rate, duration):
+def run_once(rate, wake_rate, duration, setpoints=SETPOINT_COUNT):
     """
     Start sim_rig at ``rate`` Hz waking ``wake_rate`` times a second; return its figures.
 
@@ -344,7 +364,7 @@ def run_once(rate, wake_rate, duration):
         start, cpu_start = len(records), cpu_seconds(process.process.pid)
         phase_start, bench_start = time.monotonic(), time.process_time()
         snapshot = process_cpu_seconds()
-        results = measure_latency(recorder, process, geometry)
+        results = measure_latency(recorder, process, geometry, setpoints)
         moving = records[start:]
         phase = time.monotonic() - phase_start
         cpu_moving = ((cpu_seconds(process.process.pid) - cpu_start) / phase,
@@ -387,6 +407,10 @@ def main(argv=None):
     parser.add_argument('--wake-rates', type=float, nargs='+', default=[1000.0, 100.0],
                         metavar='HZ', help="sim_rig's wake_rate of each run in Hz, one run "
                                            'each (default 1000 100)')
+    parser.add_argument('--setpoints', type=int, default=SETPOINT_COUNT,
+                        help=f'setpoints of the latency phase, {SETPOINT_SPACING * 1e3:g} to '
+                             f'{(SETPOINT_SPACING + SETPOINT_PHASE) * 1e3:g} ms apart (default '
+                             f'{SETPOINT_COUNT})')
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
@@ -394,14 +418,15 @@ def main(argv=None):
     section = {'machine': machine_info(), 'date': utc_now(),
                'load_average_at_start': load_average(),
                'settings': {'duration_s': args.duration, 'rate_hz': args.rate,
-                            'wake_rates_hz': args.wake_rates,
+                            'wake_rates_hz': args.wake_rates, 'setpoints': args.setpoints,
                             'real_time_factor': 1.0, 'stamps': 'wall clock',
                             'subscribers': 1, 'transport': 'loopback DDS, another process'},
                'runs': {}}
     print(f'machine: {machine()}')
     for wake_rate in args.wake_rates:
         try:
-            section['runs'][f'{wake_rate:g}'] = run_once(args.rate, wake_rate, args.duration)
+            section['runs'][f'{wake_rate:g}'] = run_once(args.rate, wake_rate, args.duration,
+                                                         args.setpoints)
         except (RuntimeError, TimeoutError) as error:
             print(f'bench_sim_rig: error: {error}', file=sys.stderr)
             return 1

@@ -23,7 +23,8 @@ from results import DEFAULT_PATH, read_results
 
 # Settings below which a run is only a check, not a figure to publish.
 FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0),
-             'encoder_driver': ('duration_s', 60.0)}
+             'encoder_driver': ('duration_s', 60.0), 'rig_view': ('duration_s', 30.0),
+             'rig_view_foxglove': ('duration_s', 30.0)}
 # Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
 BUSY_OTHERS = 10.0
 CONFIGURATION_TITLES = {
@@ -293,6 +294,26 @@ def encoder_table(section):
     ]
 
 
+def rig_view_table(section):
+    """Return the lines of the rig_view table (with or without its Foxglove server)."""
+    settings = section['settings']
+    server = ' and its Foxglove WebSocket server' if settings['foxglove'] else ''
+    return [
+        f'`bench/bench_rig_view.py` (the installed `rig_view`{server}, `view_rate` '
+        f'{settings["view_rate_hz"]:g} Hz, fed {settings["joint_state_rate_hz"]:g} joint '
+        f'states/s from another process for {settings["duration_s"]:g} s; the marker rate '
+        "counted over the arrays' stamps, the view's own clock; the CPU of all its threads, "
+        'utime + stime) '
+        f'on {machine_line(section)}:',
+        '',
+        '| joint states/s | MarkerArrays/s | rig_view CPU |',
+        '|---|---|---|',
+        f'| {number(section["joint_state_rate_hz"])} | '
+        f'{number(section["marker_rate_by_stamps_hz"])} | '
+        f'{section["cpu_percent_of_core"]:.0f} % of one core |',
+    ]
+
+
 def batch_table(section):
     """Return the lines of the batch-integration table."""
     settings = section['settings']
@@ -302,7 +323,9 @@ def batch_table(section):
         f'and ω in ±{settings["omega_max_rad_s"]:g} rad/s, {settings["t_end_s"]:g} s each; '
         f'every method at the loosest tolerance whose end states stay within '
         f'{settings["accuracy_rad"]:g} rad of the reference on a random sample of '
-        f'{settings["sample"]}, scipy timed on that sample and scaled to the grid) on '
+        f'{settings["sample"]}'
+        + (', the batch along the way too' if 'compiled_along_max_error_rad' in section else '')
+        + f', scipy timed on that sample and scaled to the grid) on '
         f'{machine_line(section)}:',
         '',
         '| method | rtol | grid time | evaluations per trajectory (median) | max error |',
@@ -321,7 +344,13 @@ def batch_table(section):
                     f'{section["compiled_threads"]} threads) | {section["batch_rtol"]:g} | '
                     f'{number(section["compiled_seconds"])} s '
                     f'({number(section["compiled_first_call_seconds"])} s with the '
-                    f'compilation; CPU {number(section.get("compiled_cpu_seconds"))} s of '
+                    'compilation'
+                    + (f', CPU {number(section["compiled_first_call_cpu_seconds"])} s; '
+                       f'{number(section["compiled_first_call_cached_seconds"])} s from '
+                       f"numba's cache, CPU "
+                       f'{number(section["compiled_first_call_cached_cpu_seconds"])} s'
+                       if 'compiled_first_call_cached_seconds' in section else '')
+                    + f'; CPU {number(section.get("compiled_cpu_seconds"))} s of '
                     f'all threads, NumPy {number(section.get("batch_cpu_seconds"))} s) | '
                     f'{number(section["batch_evaluations_median"])} | {same} |')
     for method, row in section['scipy'].items():
@@ -335,6 +364,21 @@ def batch_table(section):
                 'compilation)')
     rows += ['', f'Speed-up against the best scipy loop: NumPy '
                  f'{number(section["speedup_against_best_scipy"])}x{compiled}.']
+    if 'compiled_floor_seconds' in section:
+        rows += ['', "The compiled engine's floor: "
+                 f'{section["compiled_evaluations_total"]:.3g} '
+                 f'evaluations x {number(section["compiled_evaluation_cpu_ns"])} ns of CPU '
+                 f'each / {section["compiled_threads"]} threads = '
+                 f'{number(section["compiled_floor_seconds"], 2)} s; it takes '
+                 f'{number(section["compiled_seconds"] / section["compiled_floor_seconds"], 2)}x'
+                 f' that (in CPU time {number(section["compiled_cpu_over_floor"], 2)}x).'
+                 ' Along the way (at '
+                 + ', '.join(f'{t:g}' for t in section['along_times_s'])
+                 + f' s) within {section["compiled_along_max_error_rad"]:.1e} rad and '
+                 f'{section["compiled_along_max_error_rad_s"]:.1e} rad/s of the reference '
+                 f'(NumPy {section["batch_along_max_error_rad"]:.1e} rad); the reference within '
+                 f'{section["reference_radau_max_difference_rad"]:.1e} rad of '
+                 "scipy's Radau at rtol 1e-10."]
     return rows
 
 
@@ -347,7 +391,7 @@ def mujoco_table(section):
     rows = [
         f'`bench/bench_mujoco.py` (bench_batch\'s grid, {settings["trajectories"]} initial '
         f'states of `{settings["case"]}`, {settings["t_end_s"]:g} s each, against MuJoCo '
-        f'{settings["mujoco"]} (`core/mujoco_rig.py`) run with `mujoco.rollout` on '
+        f'{settings["mujoco"]} (`peers/mujoco_rig.py`) run with `mujoco.rollout` on '
         f'{settings["threads"]} threads; each method at its loosest step or tolerance whose '
         f'states stay within {settings["accuracy_rad"]:g} rad of the reference '
         f'({settings["reference"]}) on {settings["sample"]} trajectories (the grid\'s four '
@@ -413,7 +457,8 @@ def _steps_of(section, step):
 
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
           ('closed_loop_load', load_table), ('encoder_driver', encoder_table),
-          ('batch', batch_table), ('mujoco', mujoco_table))
+          ('batch', batch_table), ('mujoco', mujoco_table), ('rig_view', rig_view_table),
+          ('rig_view_foxglove', rig_view_table))
 
 
 def tables(results, warnings=True):

@@ -9,7 +9,8 @@ Generate the reference pages of docs/ from the files that hold their figures.
 
 The pages and their sources:
 
-- ``docs/parameters.md``: the parameter specs of ``musculo_ros/core/config.py``
+- ``docs/parameters.md``: the parameter specs of ``musculo_ros/core/config.py`` and
+  ``musculo_ros/core/node_parameters.py``
   (and the run-time parameters the nodes list, read from their source
   without importing rclpy);
 - ``docs/performance.md``: ``bench/results.json``, through the tables of
@@ -18,7 +19,7 @@ The pages and their sources:
 - ``docs/dependability.md``: ``docs/soak/summary.json`` (what
   ``scripts/soak.sh`` writes) and the design text below.
 
-Needs no ROS: only numpy and yaml (for the core's config module).
+Needs no ROS: only numpy and yaml (for the core's config modules).
 """
 
 import argparse
@@ -33,7 +34,7 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(1, str(REPO / 'bench'))
 
-from musculo_ros.core import config  # noqa: E402 - after the path is set
+from musculo_ros.core import config, node_parameters  # noqa: E402 - after the path is set
 import readme_tables  # noqa: E402, I100 - bench/, after the path is set
 from readme_tables import number  # noqa: E402
 
@@ -106,7 +107,6 @@ def parameters_page():
     commander_live = _node_constant('commander', 'LIVE_PARAMETERS')
     encoder_live = _node_constant('encoder_driver', 'LIVE_PARAMETERS')
     sim_encoder = _node_constant('sim_rig', '_ENCODER_NAMES')
-    joint_name = [spec for spec in config.SIM_RIG_PARAMETERS if spec.name == 'joint_name']
     sections = [
         ('The rig: `commander`, `sim_rig`, `stability_monitor`',
          'Every one of these three nodes declares all of them, so that one parameter file '
@@ -117,23 +117,31 @@ def parameters_page():
         ('`commander`', "Besides the rig's. A `theta_d` whose tension would be ≤ 0 or above "
          '`control.max_tension`, or outside the joint range, is refused: at start-up with exit '
          'status 2 and one line naming the parameter, at run time by a failed parameter set '
-         '(the previous setpoint stays).', config.COMMANDER_PARAMETERS, commander_live),
+         '(the previous setpoint stays).', node_parameters.COMMANDER_PARAMETERS, commander_live),
         ('`sim_rig`', "Besides the rig's. With `encoder_output: can` it also takes the "
          '`can.*` parameters and, of the `encoder.*` ones, ' + ', '.join(
              f'`{name}`' for name in sim_encoder) + ' (see `encoder_driver` below).',
-         config.SIM_RIG_PARAMETERS, ()),
+         node_parameters.SIM_RIG_PARAMETERS, ()),
         ('`stability_monitor`', "Besides the rig's.",
-         config.MONITOR_PARAMETERS + tuple(joint_name), ()),
+         node_parameters.MONITOR_PARAMETERS + node_parameters.specs('joint_name'), ()),
         ('`encoder_driver`', 'Its own set (no rig parameters).',
-         config.ENCODER_DRIVER_PARAMETERS, encoder_live),
-        ('`recorder`', 'Its own set (no rig parameters).', config.RECORDER_PARAMETERS, ()),
+         node_parameters.ENCODER_DRIVER_PARAMETERS, encoder_live),
+        ('`recorder`', 'Its own set (no rig parameters).', node_parameters.RECORDER_PARAMETERS,
+         ()),
+        ('`rig_view`', "Besides the rig's (the geometry it draws; `control.max_tension` scales "
+         "the muscles' widths).", node_parameters.RIG_VIEW_PARAMETERS, ()),
     ]
-    lines = [_banner('the parameter specs in `musculo_ros/core/config.py`'),
+    lines = [_banner('the parameter specs in `musculo_ros/core/config.py` and '
+                     '`musculo_ros/core/node_parameters.py`'),
              '# Parameters', '',
-             'Every parameter of every node, from its one definition in '
-             '`musculo_ros/core/config.py` (the nodes turn these specs into '
+             "Every parameter of every node, from its one definition: the rig's in "
+             "`musculo_ros/core/config.py`, every node's own in "
+             '`musculo_ros/core/node_parameters.py` (the nodes turn these specs into '
              '`ParameterDescriptor`s, so `ros2 param describe` shows the same description, '
              'unit and range). SI units throughout (REP 103).', '',
+             '- A name that several nodes declare (`joint_name`, `diagnostic_rate`, the `can.*` '
+             'and `encoder.*` ones) has one spec, the same default and range in each node, so '
+             'one `/**` file is taken or refused alike by all of them.',
              '- Only what the column "set at run time" marks may be set at run time; every other '
              'parameter is declared read-only, so `ros2 param set` refuses it.',
              '- A bad value, a missing or malformed `--params-file`, or a name that no node of '
@@ -158,7 +166,7 @@ def _default(specs, name):
 
 def _sim_rig_prose(section):
     runs = list(section['runs'].values())
-    default_wake = _default(config.SIM_RIG_PARAMETERS, 'wake_rate')
+    default_wake = _default(node_parameters.SIM_RIG_PARAMETERS, 'wake_rate')
     default = next(run for run in runs if run['wake_rate_hz'] == default_wake)
     single = next(run for run in runs if run['samples_per_wake_up'] == 1)
     latency, latency_single = (run['latency']['publish_to_callback'] for run in (default, single))
@@ -229,27 +237,54 @@ def _batch_prose(section):
     compiled = 'compiled_seconds' in section
     seconds = section['compiled_seconds'] if compiled else section['batch_seconds']
     cpu = section['compiled_cpu_seconds'] if compiled else section['batch_cpu_seconds']
+    # Results from before the floor was measured describe the engine of their day.
+    current = 'compiled_floor_seconds' in section
     text = (
         f'**The grid: {number(seconds, 2)} s for {settings["grid"]} × {settings["grid"]} '
-        f'trajectories over {settings["t_end_s"]:g} s** (the goal was under 10 s'
+        f'trajectories over {settings["t_end_s"]:g} s** ('
+        + ('the goal: at most 1.2 s, and 3 s for the first call' if current else
+           'the goal was under 10 s')
         + (f'; {number(section["compiled_first_call_seconds"], 2)} s when the compilation is '
            'counted, in a process that has not compiled it yet' if compiled else '')
         + f'), {number(best_scipy[1]["grid_seconds_scaled"] / seconds)} times a loop over '
         f"scipy's best ({best_scipy[0]}), at equal accuracy; {number(cpu, 2)} CPU s. From "
         f'{config_batch_threshold()} trajectories on, `integrate_many` runs a compiled engine '
-        '(numba, `prange` over the trajectories, each with its own DOPRI5 step control); '
-        'smaller batches (the tests, `analyze_bag`) use NumPy, and no node imports numba. '
+        + ('(numba, a thread per core taking the trajectories in chunks, each with its own '
+           'DOPRI5 step control); ' if current else
+           '(numba, `prange` over the trajectories, each with its own DOPRI5 step control); ')
+        + 'smaller batches (the tests, `analyze_bag`) use NumPy, and no node imports numba. '
         f'The method needs a median of {number(section["batch_evaluations_median"])} '
         'right-hand-side evaluations per trajectory '
         f'({section["batch_evaluations_total"] / 1e7:.1f}·10⁷ in all) at '
-        f'{number(cpu / section["batch_evaluations_total"] * 1e6, 2)} µs of CPU each. What '
-        'stands between this and the floor of about a second on two cores is the eight sines '
-        'and cosines of each evaluation (two would do, by the angle-addition formulas, but '
-        "then the right-hand side would no longer be the model's own `acceleration`) and "
-        "DOPRI5's order 5, which at this tolerance takes more steps than DOP853 would. "
-        "(End-state accuracy flatters every method here: the stable case's trajectories "
-        'all settle at θ_d, where errors die out.)')
+        f'{number(cpu / section["batch_evaluations_total"] * 1e6, 2)} µs of CPU each. '
+        + (_batch_floor(section) if current else
+           'What stands between this and the floor of about a second on two cores is the '
+           'eight sines and cosines of each evaluation (two would do, by the angle-addition '
+           "formulas, but then the right-hand side would no longer be the model's own "
+           "`acceleration`) and DOPRI5's order 5, which at this tolerance takes more steps "
+           'than DOP853 would. (End-state accuracy flatters every method here: the stable '
+           "case's trajectories all settle at θ_d, where errors die out.)"))
     return text
+
+
+def _batch_floor(section):
+    return (
+        'Its right-hand side takes one sine and one cosine of θ/2 (the other six by the '
+        'angle-sum identities, the geometry folded into constants) and costs '
+        f'{number(section["compiled_evaluation_cpu_ns"], 2)} ns of CPU alone, so the floor, '
+        'evaluations × cost per evaluation ÷ cores, is '
+        f'{number(section["compiled_floor_seconds"], 2)} s; the engine takes '
+        f'{number(section["compiled_seconds"] / section["compiled_floor_seconds"], 2)} times '
+        f'that, and {number(section["compiled_cpu_over_floor"], 2)} times in CPU time (the rest '
+        "is the method's arithmetic and step control, and in wall time the other load on the "
+        'machine). The compiled code is cached by numba, keyed on the CPU it was compiled '
+        'for: in a process that finds it, the first call takes '
+        f'{number(section["compiled_first_call_cached_seconds"], 2)} s. The tolerance is '
+        "chosen along the way, not only at the end (where the stable case's trajectories "
+        f'have all come to rest at θ_d and any tolerance would do): at '
+        + ', '.join(f'{t:g}' for t in section['along_times_s'])
+        + f" s the grid's sample is within {section['compiled_along_max_error_rad']:.1e} rad "
+        f'and {section["compiled_along_max_error_rad_s"]:.1e} rad/s of the reference.')
 
 
 def config_batch_threshold():
@@ -311,7 +346,7 @@ def _mujoco_prose(section):
             f'{number(fastest[1]["seconds"] * 1e3, 2)} ms for the 10 s of fig:sim1; '
             "`integrate_many` with N = 1 pays NumPy's cost per call on arrays of one: it is "
             'meant for batches.')
-    return ('`musculo_ros/core/mujoco_rig.py` writes the rig as MJCF: the link a hinge with '
+    return ('`musculo_ros/peers/mujoco_rig.py` writes the rig as MJCF: the link a hinge with '
             'joint damping μ, the virtual link a second hinge tied to θ/2 by a joint equality, '
             'the routing points sites, each muscle a spatial tendon through its three sites, '
             'the tensions motors on the tendons, and the joint limits the penalty of eq:peq '
@@ -360,6 +395,8 @@ PERFORMANCE_TITLES = {
     'encoder_driver': 'The hardware path: encoder_driver',
     'batch': "Many trajectories: basin_map's engine",
     'mujoco': 'Against MuJoCo, and one trajectory against scipy',
+    'rig_view': 'The live view: rig_view',
+    'rig_view_foxglove': 'The live view with its Foxglove server',
 }
 
 

@@ -2,17 +2,20 @@
 
 import dataclasses
 import json
+import re
 import subprocess
 
 from conftest import executable
+from musculo_ros.bag.synthetic import write_joint_bag
 from musculo_ros.core.config import config_from_file, load_parameter_file
-from musculo_ros.core.convergence import RestingPlace
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import commanded_tensions, joint_torque
+from musculo_ros.core.vocabulary import RestingPlace
+from musculo_ros.core.wire import Status, STATUS_NAME
 from musculo_ros.tools import analyze_bag
-from musculo_ros.tools.bags import write_joint_bag
 import numpy as np
 import pytest
+from test_fit import HELD_ANGLES, write_released_bag
 
 TRUE_INERTIA, TRUE_VISCOSITY = 5.0e-3, 0.12
 
@@ -43,13 +46,13 @@ def rig_run(config_dir):
             'theta_d': [(0.0, config.theta_d)]}
 
 
-def write_run(path, run, samples=slice(None), **changes):
+def write_run(path, run, samples=slice(None), statuses=(), **changes):
     """Write ``run`` (the arrays of :func:`rig_run`, some replaced) as a bag at ``path``."""
     arrays = {name: np.array(run[name][samples]) for name in ('t', 'theta', 'omega', 'effort')}
     arrays.update(changes)
     return write_joint_bag(path, arrays['t'], arrays['theta'], arrays['omega'],
                            arrays['effort'], setpoints=run['setpoints'], theta_d=run['theta_d'],
-                           storage='sqlite3')
+                           storage='sqlite3', statuses=statuses)
 
 
 @pytest.fixture(scope='module')
@@ -71,7 +74,31 @@ def test_the_text_summary(rig_bag, config_dir, capsys):
     assert 'timed from the command' in out
     assert 'verdict      converged' in out
     assert 'deviation RMS' in out
+    assert 'by the monitor (|theta - theta_d| < 0.001 rad for 0.5 s' in out
+    assert 'live         no status of the stability monitor in the bag' in out
     assert err == ''
+
+
+def test_a_live_verdict_that_differs_from_the_replay_is_said(rig_run, config_dir, tmp_path,
+                                                             capsys):
+    # The live monitor of this bag said diverged: the replay of the same messages converges.
+    values = {'session': 'live', 'run': 'live/1', 'state': 'diverged', 'settling_time': 'nan',
+              'settling_from': 'command', 'consistent': 'false', 'resting_place': 'elsewhere'}
+    bag = write_run(tmp_path / 'bag', rig_run,
+                    statuses=[Status(3.0, STATUS_NAME, 2, 'diverged', values)])
+    params = config_dir / 'paper_rig_stable.yaml'
+    code, out, err = run([bag, '--params-file', params], capsys)
+    assert code == 0, err
+    (line,) = [line for line in out.splitlines() if line.startswith('  live ')]
+    assert line.startswith('  live         diverged (run live/1); the replay DIFFERS: states ')
+    assert 'state converged against diverged' in line
+    analysis = analyze_bag.analyse_bag(str(bag), params_file=str(params))
+    assert analysis.live.state.value == 'diverged' and analysis.verdict.value == 'converged'
+    document = analysis.as_dict()
+    assert document['live']['state'] == 'diverged'
+    assert 'consistent true against false' in document['live_differences']
+    row = analyze_bag.format_table([analysis], ['bag']).splitlines()[2].split()
+    assert row[7:9] == ['converged', 'diverged']
 
 
 def test_json_and_out_directory_hold_the_same_summary(rig_bag, config_dir, tmp_path, capsys):
@@ -258,3 +285,84 @@ def test_the_summary_says_in_words_where_the_link_rests(rig_bag, config_dir, pla
     summary = analyze_bag.format_summary(dataclasses.replace(analysis, ended_at=place))
     (verdict,) = [line for line in summary.splitlines() if line.lstrip().startswith('verdict')]
     assert verdict.split(' (prediction')[0].endswith(f'converged, {words}'), verdict
+
+
+# --- several bags: trials of one arrangement ---------------------------------------------
+
+@pytest.fixture(scope='module')
+def trials(tmp_path_factory, config_dir):
+    """Three releases of one rig (test_fit's), in one directory."""
+    config = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
+    directory = tmp_path_factory.mktemp('trials')
+    return [write_released_bag(directory / f'held_{k}', config, held, release_at=0.2 + 0.0013 * k)
+            for k, held in enumerate(HELD_ANGLES)]
+
+
+def test_several_bags_give_one_table_a_joint_fit_and_an_overlay(
+        trials, config_dir, tmp_path, capsys):
+    out_dir, params_out = tmp_path / 'out', tmp_path / 'fitted.yaml'
+    code, out, err = run([*trials, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--fit', 'inertia,viscosity', '--out', out_dir,
+                          '--write-params', params_out], capsys)
+    assert code == 0, err
+    lines = out.splitlines()
+    assert len([line for line in lines if line.startswith('analyze_bag: ')]) == 3  # summaries
+    header = next(k for k, line in enumerate(lines) if line.startswith('run '))
+    rows = lines[header + 2:header + 5]
+    assert [row.split()[0] for row in rows] == [str(bag)[-24:] for bag in trials]
+    assert any(line.startswith('joint fit of 3 trials') for line in lines)
+    assert len([line for line in lines if line.startswith('  trial ')]) == 3
+    assert (out_dir / analyze_bag.OVERLAY_FILE).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    for bag in trials:
+        assert (out_dir / bag.name / analyze_bag.SUMMARY_FILE).is_file()
+    joint = json.loads((out_dir / analyze_bag.JOINT_FIT_FILE).read_text())
+    assert joint['bags'] == [str(bag) for bag in trials]
+    assert len(joint['trials']) == 3
+    # The parameter file written is the joint fit's.
+    fitted = config_from_file(str(params_out))
+    assert fitted.dynamics.inertia == joint['parameters']['inertia']['value']
+    assert fitted.dynamics.viscosity == joint['parameters']['viscosity']['value']
+    assert 'of every bag at once' in params_out.read_text().splitlines()[0]
+
+
+def test_several_bags_as_json(trials, config_dir, capsys):
+    code, out, err = run([*trials[:2], '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--json'], capsys)
+    assert code == 0, err
+    document = json.loads(out)
+    assert [bag['bag'] for bag in document['bags']] == [str(bag) for bag in trials[:2]]
+    assert document['joint_fit'] is None
+    assert all(bag['fit'] is None for bag in document['bags'])
+
+
+@pytest.mark.parametrize('other, differs', [
+    # Another co-contraction holding the same theta_d: another stiffness.
+    ('stiffer', r"tensions \(9, .*\) N differ from .*held_0's \(7\.84, .*\) N"),
+    ('unbalanced', r'tensions \(8, 7\.4\) N do not balance at theta_d 0\.261799 rad'),
+    ('target', r"theta_d 0\.3 rad differs from .*held_0's 0\.261799 rad"),
+])
+def test_bags_of_another_arrangement_are_refused_in_one_line(trials, config_dir, tmp_path, capsys,
+                                                             other, differs):
+    config = config_from_file(str(config_dir / 'paper_rig_stable.yaml'))
+    changes = {'stiffer': {'tensions': commanded_tensions(config.geometry, config.theta_d, 9.0,
+                                                          config.control.max_tension)},
+               'unbalanced': {'tensions': (8.0, 7.4)}, 'target': {'theta_d': 0.3}}[other]
+    bag = write_released_bag(tmp_path / 'other', config, -0.6, **changes)
+    code, out, err = run([trials[0], bag, '--params-file', config_dir / 'paper_rig_stable.yaml',
+                          '--fit', 'inertia,viscosity'], capsys)
+    assert code == 2
+    assert out == ''
+    assert len(err.splitlines()) == 1
+    assert re.match(rf'^analyze_bag: error: {re.escape(str(bag))}: {differs}.*: several runs '
+                    'must be trials of one arrangement$', err.strip()), err
+
+
+def test_bags_of_one_name_are_refused_with_out(trials, config_dir, tmp_path, capsys):
+    twin = tmp_path / 'elsewhere' / trials[0].name
+    twin.parent.mkdir()
+    twin.symlink_to(trials[0])
+    code, out, err = run([trials[0], twin, '--out', tmp_path / 'out'], capsys)
+    assert code == 2
+    assert err == (f'analyze_bag: error: --out: bags {trials[0]} and {twin} are both named '
+                   f'{trials[0].name}: their outputs would share {tmp_path / "out" / "held_0"}\n')
+    assert not (tmp_path / 'out').exists()

@@ -31,7 +31,8 @@ def test_json_counts_the_grid_and_gives_the_fraction(config_dir, tmp_path):
     assert done.stderr == ''  # no progress bar off a terminal
     document = json.loads(done.stdout)
     counts = document['counts']
-    assert set(counts) == {'theta_d', 'other_equilibrium', 'joint_limit', 'not_settled'}
+    assert set(counts) == {'theta_d', 'equilibrium', 'joint_limit', 'moving', 'elsewhere',
+                           'unknown'}
     assert sum(counts.values()) == 16 * 12
     assert document['fraction'] == pytest.approx(counts['theta_d'] / (16 * 12))
     assert 0.0 < document['fraction'] < 1.0

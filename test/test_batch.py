@@ -1,8 +1,16 @@
 """The batch integrator of eq:peq against the one-trajectory reference."""
 
-from musculo_ros.core.batch import COMPILED_FROM, default_engine, Engine, integrate_many
-from musculo_ros.core.dynamics import PenalisedRig
+from dataclasses import replace
+import os
+import subprocess
+import sys
+
+from musculo_ros.core.batch import (COMPILED_FROM, default_engine, Engine, integrate_many,
+                                    integrate_rigs, peq_reduced, reduced_constants)
+from musculo_ros.core.config import config_from_parameters
+from musculo_ros.core.dynamics import acceleration, PenalisedRig, ScalarModel
 from musculo_ros.core.stability import analyse
+import numba
 import numpy as np
 import pytest
 
@@ -21,6 +29,57 @@ def _reference(config, tensions, theta0, omega0, t_end):
         rig.set_tensions(tensions)
         ends.append(rig.advance(t_end))
     return np.array(ends)
+
+
+@pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_sim_unstable'])
+def test_the_reduced_right_hand_side_is_the_models_acceleration(paper_config, case):
+    # One sine and cosine of theta/2 and the angle-sum identities for the eight of
+    # theta/2 + alpha: the same function, rounded otherwise. Inside the range, at the
+    # limits and past them (the penalty), under the case's tensions and others.
+    config = paper_config(case)
+    analysis = analyse(config, with_stable_set=False)
+    dynamics = config.dynamics
+    model = ScalarModel(config.geometry, dynamics)
+    theta = np.linspace(dynamics.theta_min - 0.05, dynamics.theta_max + 0.05, 301)
+    omega = np.linspace(-6.0, 6.0, theta.size)
+    for tensions in (np.asarray(analysis.tensions), np.array([3.0, 17.0]),
+                     np.array([20.0, 0.5])):
+        constants = reduced_constants(model.constants(tensions))
+        reduced = np.array([peq_reduced(th, om, constants) for th, om in zip(theta, omega)])
+        assert np.array_equal(reduced[:, 0], omega)
+        expected = acceleration(config.geometry, dynamics, tensions, theta, omega)
+        # Rounding of terms some 10 rad/s^2 (the penalty's some 1e4 past a limit).
+        assert np.allclose(reduced[:, 1], expected, rtol=1e-12, atol=1e-11)
+
+
+@pytest.mark.parametrize('engine', list(Engine))
+# The stable case at the bench's tolerance; the unstable one, whose trajectories come
+# to rest in the contact more often, at basin_map's default (at rtol 1e-6 one of these
+# strays 1.3e-5 rad on the way).
+@pytest.mark.parametrize('case, rtol', [('paper_sim_stable', 1e-6),
+                                        ('paper_sim_unstable', 1e-7)])
+def test_states_along_the_way_match_the_reference(paper_config, case, rtol, engine):
+    # The basin map's accuracy, 1e-5 rad and 1e-4 rad/s, holds not only at the end
+    # (where most trajectories have come to rest, and any tolerance would do) but at
+    # every time on the way, from the first tenth of a second on, each an integration
+    # to that time.
+    config = paper_config(case)
+    analysis = analyse(config, with_stable_set=False)
+    dynamics = config.dynamics
+    rng = np.random.default_rng(5)
+    theta0 = rng.uniform(dynamics.theta_min, dynamics.theta_max, 24)
+    omega0 = rng.uniform(-5.0, 5.0, 24)
+    times = (0.1, 0.3, 1.0, 3.0, 10.0)
+    rigs = [PenalisedRig(config.geometry, dynamics, theta, omega)
+            for theta, omega in zip(theta0, omega0)]
+    for rig in rigs:
+        rig.set_tensions(analysis.tensions)
+    for t_end in times:
+        reference = np.array([rig.advance(t_end) for rig in rigs])
+        result = integrate_many(config.geometry, dynamics, analysis.tensions, theta0, omega0,
+                                t_end, rtol=rtol, atol=rtol * 1e-2, engine=engine)
+        assert np.abs(result.theta - reference[:, 0]).max() < THETA_ACCURACY
+        assert np.abs(result.omega - reference[:, 1]).max() < OMEGA_ACCURACY
 
 
 @pytest.mark.parametrize('engine', list(Engine))
@@ -135,6 +194,57 @@ def test_the_compiled_engine_also_gives_up_on_a_trajectory_that_stalls(paper_con
                            0.0, 10.0, max_steps=5, engine=engine)
 
 
+_CACHE_PROBE = (
+    'from musculo_ros.core.batch import Engine, integrate_many\n'
+    'from musculo_ros.core.config import config_from_file\n'
+    'import sys\n'
+    'config = config_from_file(sys.argv[1])\n'
+    'integrate_many(config.geometry, config.dynamics, (7.84, 7.84), [0.1, 0.2], 0.0, 0.01,\n'
+    '               engine=Engine.COMPILED)\n')
+
+
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason='NUMBA_DISABLE_JIT=1 compiles nothing')
+def test_the_compiled_engines_cache_serves_only_the_cpu_it_was_compiled_for(
+        tmp_path, config_dir):
+    # numba keys a cached function on the CPU (name and features) it was compiled for:
+    # code compiled for this CPU is not handed to a process compiling for another
+    # (NUMBA_CPU_NAME=generic), which compiles its own, and is handed back to the next
+    # process on this CPU. A cache of its own, so that the test starts empty.
+    environment = {name: value for name, value in os.environ.items()
+                   if name not in ('NUMBA_CPU_NAME', 'NUMBA_CPU_FEATURES')}
+    environment.update(NUMBA_CACHE_DIR=str(tmp_path), NUMBA_DEBUG_CACHE='1')
+
+    def cache_events(**extra):
+        output = subprocess.run(
+            [sys.executable, '-c', _CACHE_PROBE, str(config_dir / 'paper_sim_stable.yaml')],
+            env=dict(environment, **extra), check=True, capture_output=True, text=True)
+        return [line.split()[2] for line in output.stdout.splitlines()
+                if line.startswith('[cache] data') and '_run_batch' in line]
+    assert cache_events() == ['saved']
+    assert cache_events(NUMBA_CPU_NAME='generic') == ['saved']
+    assert cache_events() == ['loaded']
+
+
 def test_only_a_large_batch_waits_for_the_compiler():
     assert default_engine(COMPILED_FROM - 1) is Engine.NUMPY
     assert default_engine(COMPILED_FROM) is Engine.COMPILED  # numba is in requirements.txt
+
+
+def test_different_rigs_at_once_end_where_each_ends_on_its_own():
+    # integrate_rigs (M rigs, one trajectory each) against integrate_many of each
+    # rig alone: the same method on other arrays, so agreement to rounding, not bits.
+    config = config_from_parameters({})
+    geometries = [config.geometry, replace(config.geometry, d1=0.015, d2=0.015),
+                  replace(config.geometry, b1=0.02, d2=0.2)]
+    dynamics = [config.dynamics, replace(config.dynamics, inertia=5e-3),
+                replace(config.dynamics, viscosity=0.08)]
+    tensions = np.array([[7.84, 7.03], [7.84, 7.63], [6.0, 6.5]])
+    theta0 = np.array([-0.87, 0.3, 1.2])
+    together = integrate_rigs(geometries, dynamics, tensions, theta0, 0.0, 3.0)
+    for k in range(3):
+        alone = integrate_many(geometries[k], dynamics[k], tensions[k], theta0[k:k + 1], 0.0,
+                               3.0, engine=Engine.NUMPY)
+        assert together.theta[k] == pytest.approx(alone.theta[0], abs=1e-8)
+        assert together.omega[k] == pytest.approx(alone.omega[0], abs=1e-7)
+    # The rigs differ: their end states do too.
+    assert np.ptp(together.theta) > 0.1

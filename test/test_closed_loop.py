@@ -13,7 +13,7 @@ import signal
 
 from conftest import wait_until
 from musculo_ros.core.model import internal_force
-from musculo_ros.core.monitor_rules import Level
+from musculo_ros.core.vocabulary import Level
 from musculo_ros.nodes import topics
 from musculo_ros.tools.analyze_bag import analyse_bag
 from musculo_ros.tools.closed_loop import (NodeProcess, ros_arguments, run_case,
@@ -34,6 +34,8 @@ THETA_D = math.pi / 12
 # estimated velocity at the release) and the model re-simulated from its release:
 # 5e-4 rad measured here, on a loaded machine; with mu 30 % off it is 4e-3 rad.
 MODEL_AGREEMENT = 2e-3
+# Its maximum (rad): a few counts of 16384 (3.8e-4 rad each) and the stamps' jitter.
+MODEL_MAX = 1.2e-3
 
 
 @pytest.fixture
@@ -287,10 +289,21 @@ def test_the_hardware_path_converges_timed_from_the_release(observer, config_dir
     assert (analysis.timed_from.value, analysis.verdict.value, analysis.ended_at.value) == (
         'release', 'converged', 'theta_d')
     assert analysis.storage == 'sqlite3'
-    # Timed, as the monitor times it, from the first sample release_threshold
-    # (0.01 rad) away from where the link was held.
-    assert 0.01 <= abs(analysis.theta_start - analysis.config.theta0) < 0.02
+    # Timed, as the monitor times it, from the departure: the last sample at the held
+    # angle, which is theta0 read by the encoder (to one count of its 16384).
+    assert abs(analysis.theta_start - analysis.config.theta0) <= 2.0 * math.pi / 16384
     assert analysis.model_rms < MODEL_AGREEMENT
+    # The model starts where the run really starts: at rest at the held count, at the
+    # release instant the departure tells, after the departure's own sample at most.
+    assert analysis.release is not None
+    assert analysis.release.instant <= analysis.t[1]
+    print('model from the release: rms', analysis.model_rms, 'max', analysis.model_max,
+          'release', analysis.release)
+    assert analysis.model_max < MODEL_MAX
+    # The proof by the recording: its replay says what the live monitor said.
+    assert analysis.live is not None
+    assert analysis.live_differences == []
+    assert analysis.live.state is analysis.verdict
 
 
 def test_the_hardware_path_diverges_on_the_unstable_case(observer, config_dir, tmp_path,

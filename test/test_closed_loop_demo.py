@@ -6,8 +6,10 @@ import signal
 import subprocess
 
 from conftest import executable, REPO, wait_until
-from musculo_ros.tools.bags import write_joint_bag
-from musculo_ros.tools.closed_loop_demo import conclude
+from musculo_ros.bag.synthetic import write_joint_bag
+from musculo_ros.core.wire import Status, STATUS_NAME
+from musculo_ros.tools.analyze_bag import analyse_bag
+from musculo_ros.tools.closed_loop_demo import CASES, conclude
 import numpy as np
 import pytest
 
@@ -22,6 +24,7 @@ def demo(*args, **popen):
     (['--real-time-factor', '-1'], '--real-time-factor: must lie in [0.01, 1000], got -1'),
     (['--rate', 'nan'], '--rate: must lie in [1, 10000], got nan'),
     (['--timeout', '0'], '--timeout: must be a positive number of seconds, got 0'),
+    (['--view', '70000'], '--view: must be a TCP port in [1, 65535], got 70000'),
 ])
 def test_bad_input_is_named_in_one_line_before_anything_starts(args, message):
     result = demo(*args)
@@ -70,23 +73,45 @@ def test_one_case_runs_and_prints_its_own_run(config_dir, tmp_path):
     assert len(logs) == 1 and f'monitoring session {run.group(1)}' in logs[0]
 
 
-def test_a_recorded_case_ends_with_the_analysis_of_its_bag(config_dir, tmp_path):
-    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
-    bags = tmp_path / 'bags'
-    result = demo('--bags', str(bags), str(config_dir / 'paper_sim_stable.yaml'), env=env)
-    out, err = result.communicate(timeout=180)
-    assert result.returncode == 0, out + err
-    assert 'node exit codes [0, 0, 0, 0]' in out  # sim_rig, monitor, commander, recorder
+@pytest.fixture(scope='module')
+def recorded_demo(tmp_path_factory):
+    """Run the demo once on its four cases, each recorded: ``(returncode, out, bags)``."""
+    logs = tmp_path_factory.mktemp('demo-logs')
+    bags = tmp_path_factory.mktemp('demo') / 'bags'
+    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(logs))
+    result = demo('--bags', str(bags), env=env)
+    out, err = result.communicate(timeout=900)
+    return result.returncode, out + err, bags
+
+
+def test_a_recorded_case_ends_with_the_analysis_of_its_bag(recorded_demo):
+    returncode, out, bags = recorded_demo
+    assert returncode == 0, out
+    assert out.count('node exit codes [0, 0, 0, 0]') == 4  # sim_rig, monitor, commander, recorder
     assert f'recorded     {bags / "paper_sim_stable"}' in out
     (row,) = [line for line in out.splitlines() if line.startswith('paper_sim_stable ')]
     columns = row.split()
-    assert columns[1] == '+0.26180' and columns[6:8] == ['converged', 'theta_d']
+    # theta_d, then the replay's verdict, the live monitor's and where the link rests.
+    assert columns[1] == '+0.26180' and columns[7:10] == ['converged', 'converged', 'theta_d']
     # The recorder's bag, re-simulated, is the model that produced it.
-    assert float(columns[8]) < 1e-6
+    assert float(columns[10]) < 1e-6
     figures = bags / 'paper_sim_stable-figures'
     for name in ('analysis.json', 'potential.png', 'motion.png', 'rig.png'):
         assert f'  {figures / name}' in out
         assert (figures / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize('case', CASES)
+def test_each_demo_bag_replays_to_its_live_verdict(recorded_demo, config_dir, case):
+    # The proof by the recording: the bag's own /diagnostics say what the monitor said live;
+    # analyze_bag, replaying the bag's messages through the monitor's core, says the same.
+    returncode, out, bags = recorded_demo
+    assert 'disagree' not in out
+    analysis = analyse_bag(str(bags / case), params_file=str(config_dir / f'{case}.yaml'))
+    assert analysis.live is not None, out
+    assert analysis.live_differences == []
+    assert analysis.live.state is analysis.verdict
+    assert analysis.live.run == analysis.replay.core.tracker.run == 1
 
 
 def test_bags_of_an_earlier_run_are_never_overwritten(config_dir, tmp_path):
@@ -99,10 +124,15 @@ def test_bags_of_an_earlier_run_are_never_overwritten(config_dir, tmp_path):
 
 
 def _limp_run_bag(path, joint_name='joint1'):
-    # Two seconds of a limp rig at rest (what sim_rig records before a command).
+    # Two seconds of a limp rig at rest (what sim_rig records before a command), and
+    # what its monitor said of it: waiting, no run.
     t = np.arange(0.0, 2.0, 0.01)
+    waiting = {'session': 'limp', 'run': 'limp/0', 'state': 'waiting', 'settling_time': 'nan',
+               'settling_from': 'first joint state', 'consistent': 'true',
+               'resting_place': 'none'}
     return write_joint_bag(path, t, np.full(t.size, 0.17453292519943295), np.zeros(t.size),
-                           np.zeros(t.size), joint_name=joint_name)
+                           np.zeros(t.size), joint_name=joint_name,
+                           statuses=[Status(1.0, STATUS_NAME, 0, 'waiting', waiting)])
 
 
 def test_a_bag_that_cannot_be_analysed_fails_the_demo_with_one_line_each(
@@ -143,6 +173,31 @@ def test_the_demo_ends_with_status_0_when_every_bag_is_analysed(tmp_path, config
         'all cases behaved as the theory predicts'
 
 
+def test_a_bag_whose_replay_differs_from_its_live_monitor_fails_the_demo(
+        tmp_path, config_dir, capsys):
+    # The same limp bag, but its monitor said converged: the replay cannot say so.
+    bag = _limp_run_bag(tmp_path / 'paper_sim_stable')
+    reading = analyse_bag(str(bag), params_file=str(config_dir / 'paper_sim_stable.yaml'))
+    assert reading.live_differences == []
+    t = np.arange(0.0, 2.0, 0.01)
+    converged = {'session': 'limp', 'run': 'limp/1', 'state': 'converged',
+                 'settling_time': '0.5', 'settling_from': 'command', 'consistent': 'true',
+                 'resting_place': 'none'}
+    (tmp_path / 'other').mkdir()
+    write_joint_bag(tmp_path / 'other' / 'paper_sim_stable', t,
+                    np.full(t.size, 0.17453292519943295), np.zeros(t.size), np.zeros(t.size),
+                    statuses=[Status(1.0, STATUS_NAME, 0, 'converged', converged)])
+    assert conclude([str(config_dir / 'paper_sim_stable.yaml')], tmp_path / 'other',
+                    failures=0) == 1
+    out = capsys.readouterr().out
+    (line,) = [line for line in out.splitlines() if 'disagree' in line]
+    assert line.startswith(f'analyze_bag {tmp_path / "other" / "paper_sim_stable"}: the replay '
+                           'of the bag and the live monitor disagree: converged after 0.500 s '
+                           'from the command (run limp/1); the replay DIFFERS: states ')
+    assert line.endswith('(200 joint states replayed)')
+    assert out.strip().splitlines()[-1] == '1 case(s) did not finish as predicted'
+
+
 def test_demo_sh_exits_with_the_demos_status_and_its_one_line(tmp_path):
     # scripts/demo.sh (make demo) runs the installed demo with a bag directory of
     # its own under log/demo-bags: whatever the demo refuses, the script exits
@@ -170,3 +225,19 @@ def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tm
     assert 'Traceback' not in err
     logs = list(tmp_path.glob('*.log'))
     assert logs and all('Traceback' not in p.read_text() for p in logs)
+
+
+def test_with_view_each_case_has_its_live_view_and_the_demo_still_passes(config_dir, tmp_path):
+    import socket
+    with socket.socket() as probe:  # a port nobody holds, for the view's server
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
+    result = demo(str(config_dir / 'paper_rig_stable.yaml'), '--view', str(port), env=env)
+    out, err = result.communicate(timeout=180)
+    assert result.returncode == 0, out + err
+    assert f'paper_rig_stable: live view for Foxglove on ws://127.0.0.1:{port}' in out
+    assert 'rig_view ended with status' not in out
+    (log,) = [p.read_text() for p in tmp_path.glob('rig_view-*.log')]
+    assert f'Foxglove view on ws://127.0.0.1:{port}' in log
+    assert 'Traceback' not in log

@@ -5,7 +5,7 @@ import math
 from conftest import PAPER_CASES
 from musculo_ros.core.config import (command_line_theta_d, config_from_file,
                                      config_from_parameters, default_parameters,
-                                     load_parameter_file, MAX_BURST, RIG_PARAMETERS, wake_plan)
+                                     load_parameter_file, RIG_PARAMETERS)
 from musculo_ros.core.errors import InvalidParameter
 import pytest
 
@@ -74,30 +74,6 @@ def test_strict_file_reading_for_reports(config_dir, tmp_path):
     path.write_text('/**:\n  ros__parameters:\n    theta_d: 0.2\n')
     with pytest.raises(InvalidParameter, match='geometry.L0: is missing'):
         config_from_file(str(path))
-
-
-@pytest.mark.parametrize('rate, factor, wake_rate, burst', [
-    (1000.0, 1.0, 100.0, 10),  # the bench: ten a wake-up
-    (100.0, 5.0, 100.0, 5),  # the demo: 500 a wall second
-    (1000.0, 1.0, 300.0, 4),  # whole bursts, at most wake_rate: 250 wake-ups
-    (1000.0, 1.0, 1000.0, 1),
-    (10.0, 1.0, 100.0, 1),  # slower than wake_rate: one wake-up a sample
-])
-def test_the_wake_plan_publishes_whole_bursts_at_most_wake_rate_times_a_second(
-        rate, factor, wake_rate, burst):
-    samples, period = wake_plan(rate, factor, wake_rate)
-    assert samples == burst
-    assert period == pytest.approx(burst / (rate * factor), rel=1e-12)
-    assert 1.0 / period <= wake_rate * (1.0 + 1e-12)
-
-
-def test_a_wake_plan_beyond_the_largest_burst_names_wake_rate():
-    assert wake_plan(1000.0, 1.0, 2.0)[0] == MAX_BURST
-    with pytest.raises(InvalidParameter, match='wake_rate: 1.9 Hz would publish 527 joint '
-                                               'states a wake-up'):
-        wake_plan(1000.0, 1.0, 1.9)
-    with pytest.raises(InvalidParameter, match='lower rate or real_time_factor'):
-        wake_plan(10000.0, 100.0, 1000.0)
 
 
 def test_a_launch_files_theta_d_goes_in_only_when_given():

@@ -2,13 +2,16 @@
 
 import math
 
+from musculo_ros.core.basin_rules import resting_place
 from musculo_ros.core.config import config_from_parameters
 from musculo_ros.core.convergence import (
-    ConvergenceStateMachine, ConvergenceTracker, JointSample, Onset, OnsetDetector,
-    RestingPlace, RunState, SettlingFrom)
+    ConvergenceStateMachine, ConvergenceTracker)
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import internal_force, joint_torque
+from musculo_ros.core.onset import JointSample, Onset
 from musculo_ros.core.stability import analyse
+from musculo_ros.core.vocabulary import (EquilibriumKind, ExactVerdict, RestingPlace, RunState,
+                                         SettlingFrom)
 import numpy as np
 import pytest
 
@@ -57,7 +60,7 @@ def test_unstable_case_diverges_to_the_joint_limit(paper_config):
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
     states = simulate(config, tracker, 40.0)
     assert states[-1] == 'diverged'
-    assert tracker.resting_place() == 'joint_limit'
+    assert tracker.resting_place() is RestingPlace.JOINT_LIMIT
     assert tracker.consistent
     assert not tracker.prediction.converges
 
@@ -67,7 +70,7 @@ def test_leaving_the_basin_contradicts_the_prediction(paper_config):
     # bounded above by a maximum of P near -0.43 rad.
     config = paper_config('paper_rig_unstable').with_theta_d(-0.8)
     analysis = analyse(config, with_stable_set=False)
-    assert analysis.exact_verdict == 'asymptotically_stable'
+    assert analysis.exact_verdict is ExactVerdict.ASYMPTOTICALLY_STABLE
     barrier = analysis.basin[1]
     assert barrier < config.dynamics.theta_max
     tracker = ConvergenceTracker(1e-3, 0.5, 1e-3)
@@ -202,120 +205,8 @@ def test_samples_lost_at_the_step_hide_when_it_came(paper_config, lost):
                                      else 'first joint state after lost samples')
 
 
-# --- the split: OnsetDetector, ConvergenceStateMachine, run numbering ----------------
-
-# A period exactly representable in binary: stamps k * PERIOD and their
-# differences are exact, so "two periods" is exactly two periods.
-PERIOD = 1.0 / 64.0
-
-
-def loaded_stream(config, old, new, switch_at, count, theta=None):
-    """Joint states k = 0..count-1 at a fixed angle away from theta_d; tensions new from k."""
-    theta = config.theta_d - 0.1 if theta is None else theta
-    samples = []
-    for k in range(count):
-        tensions = new if k >= switch_at else old
-        samples.append(JointSample(k * PERIOD, theta, 0.0,
-                                   float(joint_torque(config.geometry, theta, tensions))))
-    return samples
-
-
-def detector_for(config, tolerance=1e-6):
-    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    detector = OnsetDetector(tolerance)
-    detector.arm(config.geometry, forces)
-    return detector, forces
-
-
-def feed(detector, samples):
-    onsets = []
-    for sample in samples:
-        detector.record(sample)
-        onset = detector.observe(sample)
-        if onset is not None:
-            onsets.append(onset)
-    return onsets
-
-
-def test_the_onset_is_the_first_sample_showing_the_new_tensions(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config)
-    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 60)
-    assert abs(samples[29].effort - samples[30].effort) > 1e-3  # the step shows in the effort
-    onsets = feed(detector, samples)
-    assert onsets == [Onset(samples[30], SettlingFrom.COMMAND)]  # found once, not again
-    assert detector.onset.witnessed
-    assert detector.onset.settling_from is SettlingFrom.COMMAND
-
-
-def test_the_step_from_other_tensions_shows_too(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config)
-    old = internal_force(config.geometry, config.theta_d + 0.1, 7.84)
-    onsets = feed(detector, loaded_stream(config, old, forces, 25, 40))
-    assert [(o.sample.t, o.settling_from) for o in onsets] == [(25 * PERIOD,
-                                                               SettlingFrom.COMMAND)]
-
-
-@pytest.mark.parametrize('lost, origin', [(0, SettlingFrom.COMMAND), (1, SettlingFrom.COMMAND),
-                                          (2, SettlingFrom.AFTER_LOSS),
-                                          (10, SettlingFrom.AFTER_LOSS)])
-def test_more_than_two_periods_at_the_step_are_lost_samples(paper_config, lost, origin):
-    config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config)
-    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 80)
-    kept = samples[:30] + samples[30 + lost:]
-    onsets = feed(detector, kept)
-    assert onsets == [Onset(samples[30 + lost], origin)]
-    assert onsets[0].witnessed == (origin is SettlingFrom.COMMAND)
-
-
-def test_a_stream_that_begins_loaded_is_timed_from_its_first_sample(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config)
-    samples = loaded_stream(config, forces, forces, 0, 10)
-    assert feed(detector, samples) == [Onset(samples[0], SettlingFrom.FIRST_SAMPLE)]
-    assert not detector.onset.witnessed
-
-
-def held_then_released(theta_held, release_at, count, speed=0.5):
-    """Return an encoder's stream (no effort): held, then moving at ``speed`` from the release."""
-    return [JointSample(k * PERIOD, theta_held + max(0.0, (k - release_at) * PERIOD * speed),
-                        0.0 if k < release_at else speed) for k in range(count)]
-
-
-def test_a_rig_without_effort_is_timed_from_the_release(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, _ = detector_for(config)
-    samples = held_then_released(config.theta0, 40, 200)
-    onsets = feed(detector, samples)
-    assert len(onsets) == 1 and onsets[0].settling_from is SettlingFrom.RELEASE
-    assert onsets[0].witnessed
-    # The first sample more than release_threshold from the held angle.
-    moved = [s for s in samples if abs(s.theta - config.theta0) > detector.release_threshold]
-    assert onsets[0].sample == moved[0]
-    assert onsets[0].sample.t > samples[40].t
-
-
-def test_a_held_link_never_starts_the_run(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, _ = detector_for(config)
-    # Encoder noise of a count or two stays below the threshold.
-    samples = [JointSample(k * PERIOD, config.theta0 + (k % 3) * 4e-4, 0.0) for k in range(300)]
-    assert feed(detector, samples) == []
-
-
-def test_the_release_threshold_is_a_setting(paper_config):
-    config = paper_config('paper_sim_stable')
-    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    samples = held_then_released(config.theta0, 10, 100)
-    firsts = []
-    for threshold in (1e-3, 1e-2):
-        detector = OnsetDetector(1e-6, release_threshold=threshold)
-        detector.arm(config.geometry, forces)
-        firsts.append(feed(detector, samples)[0].sample.t)
-    assert firsts[0] < firsts[1]
-
+# --- the split: ConvergenceStateMachine, the tracker's onsets, run numbering -------
+# (OnsetDetector's own tests are in test_onset.py.)
 
 def test_a_tracker_on_an_encoder_converges_timed_from_the_release(paper_config):
     config = paper_config('paper_sim_stable')
@@ -337,72 +228,34 @@ def test_a_tracker_on_an_encoder_converges_timed_from_the_release(paper_config):
             assert tracker.state == 'waiting'
     assert tracker.state == 'converged'
     assert tracker.settling_from is SettlingFrom.RELEASE
-    # From rest the link needs a moment to move release_threshold (0.01 rad):
-    # with these weights, theta - theta0 = P' t^2 / 2I reaches it in about 0.17 s.
-    assert release_at < tracker.run_started < release_at + 0.3
+    # From rest the link needs about 0.18 s to move release_threshold
+    # (0.01 rad), but the run is timed from the departure: the last sample
+    # at the held angle (exact readings here, resolution 0).
+    assert release_at - 0.01 <= tracker.run_started <= release_at
+    # So it settles as the same motion does, commanded at the release.
+    reference = ConvergenceTracker(1e-3, 0.5, 1e-3)
+    simulate(config, reference, 20.0, rate=100.0, command_at=release_at)
+    assert reference.run_started == release_at
+    assert tracker.settling_time == pytest.approx(reference.settling_time, abs=1e-9)
 
 
-def test_an_effort_within_tolerance_shows_the_command(paper_config):
+def test_a_release_is_followed_from_its_departure(paper_config):
+    # Held inside a wide band (5e-2 rad) and released towards theta_d: the
+    # release shows at the crossing of 0.01 rad, three samples on, but the
+    # machine is fed from the departure, in the band from its first sample.
     config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config, tolerance=1e-3)
-    theta = config.theta_d - 0.1
-    expected = float(joint_torque(config.geometry, theta, forces))
-    samples = [JointSample(0.0, theta, 0.0, expected + 2e-3),
-               JointSample(PERIOD, theta, 0.0, expected - 1.5e-3),
-               JointSample(2 * PERIOD, theta, 0.0, expected + 0.9e-3)]
-    assert feed(detector, samples) == [Onset(samples[2], SettlingFrom.COMMAND)]
-
-
-def test_nothing_is_an_onset_before_the_detector_is_armed(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector = OnsetDetector(1e-6)
-    assert feed(detector, loaded_stream(config, [0.0, 0.0], [7.84, 7.0], 2, 5)) == []
-
-
-def test_arming_replays_from_the_last_sample_before_the_command(paper_config):
-    config = paper_config('paper_sim_stable')
-    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    detector = OnsetDetector(1e-6)
-    samples = loaded_stream(config, [0.0, 0.0], forces, 30, 45)
-    for sample in samples:  # the rig took the command before the monitor heard it
-        detector.record(sample)
-        assert detector.observe(sample) is None
-    replay = detector.arm(config.geometry, forces)
-    assert replay == samples[29:]
-    onsets = [onset for onset in map(detector.observe, replay) if onset is not None]
-    assert onsets == [Onset(samples[30], SettlingFrom.COMMAND)]
-
-
-def test_arming_without_a_sample_before_replays_the_last_one(paper_config):
-    config = paper_config('paper_sim_stable')
-    forces = internal_force(config.geometry, config.theta_d, config.control.muscle1_tension)
-    detector = OnsetDetector(1e-6)
-    assert detector.arm(config.geometry, forces) == []
-    samples = loaded_stream(config, forces, forces, 0, 8)
-    for sample in samples:
-        detector.record(sample)
-    assert detector.arm(config.geometry, forces) == samples[-1:]
-    detector.clear()
-    assert detector.arm(config.geometry, forces) == []
-
-
-def test_rearming_looks_for_the_onset_again(paper_config):
-    config = paper_config('paper_sim_stable')
-    detector, forces = detector_for(config)
-    samples = loaded_stream(config, [0.0, 0.0], forces, 3, 10)
-    feed(detector, samples[:5])
-    assert detector.onset.sample == samples[3]
-    detector.rearm()
-    assert detector.onset is None
-    assert feed(detector, samples[5:]) == [Onset(samples[5], SettlingFrom.FIRST_SAMPLE)]
-
-
-def test_the_sample_period_is_the_median_interval(paper_config):
-    detector = OnsetDetector(1e-6)
-    assert detector.sample_period() == math.inf
-    for t in (0.0, 0.25, 0.5, 0.75, 5.0, 5.25, 5.5):
-        detector.record(JointSample(t, 0.0, 0.0))
-    assert detector.sample_period() == 0.25
+    analysis = analyse(config, with_stable_set=False)
+    tracker = ConvergenceTracker(5e-2, 0.5, 1e-3)
+    tracker.command(analysis, config.geometry, config.dynamics)
+    period, held = 1.0 / 64.0, config.theta_d - 0.02
+    for k in range(120):
+        theta = min(config.theta_d, held + max(0, k - 40) * 0.004)
+        tracker.update(k * period, theta, 0.0 if k <= 40 or theta == config.theta_d else 0.256)
+        if k < 43:
+            assert tracker.state == 'waiting'
+    assert tracker.run_started == 40 * period
+    assert tracker.state == 'converged'
+    assert tracker.settling_time == 0.0
 
 
 def machine_for(config, onset, tolerance=1e-3, settle_window=0.5):
@@ -425,7 +278,8 @@ def test_the_state_machine_settles_from_its_onset(paper_config):
     assert machine.update(JointSample(1.75, band, 0.0)) is RunState.CONVERGED
     assert machine.settling_time == 0.25
     assert machine.consistent
-    assert machine.resting_place(band) is RestingPlace.THETA_D
+    assert resting_place(machine.analysis, band, 0.0, machine.tolerance,
+                         machine.rest_velocity) is RestingPlace.THETA_D
     # Knocked out of the band: converging again, settling time unknown.
     assert machine.update(JointSample(2.0, config.theta_d + 0.01, 0.0)) is RunState.CONVERGING
     assert math.isnan(machine.settling_time)
@@ -438,7 +292,7 @@ def test_the_state_machine_settles_from_its_onset(paper_config):
 def test_the_state_machine_sees_a_rest_at_a_joint_limit(paper_config):
     config = paper_config('paper_sim_unstable')
     analysis = analyse(config, with_stable_set=False)
-    limit = [e.theta for e in analysis.equilibria if e.kind == 'joint_limit'][-1]
+    limit = [e.theta for e in analysis.equilibria if e.kind is EquilibriumKind.JOINT_LIMIT][-1]
     onset = Onset(JointSample(0.0, config.theta0, 0.0), SettlingFrom.FIRST_SAMPLE)
     machine = machine_for(config, onset)
     assert machine.prediction.converges is False
@@ -447,7 +301,8 @@ def test_the_state_machine_sees_a_rest_at_a_joint_limit(paper_config):
     for t in (0.25, 0.5, 0.625):
         assert machine.update(JointSample(t, limit, 0.0)) is RunState.CONVERGING
     assert machine.update(JointSample(0.75, limit, 0.0)) is RunState.DIVERGED
-    assert machine.resting_place(limit) is RestingPlace.JOINT_LIMIT
+    assert resting_place(machine.analysis, limit, 0.0, machine.tolerance,
+                         machine.rest_velocity) is RestingPlace.JOINT_LIMIT
     assert machine.consistent
 
 

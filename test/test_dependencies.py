@@ -42,7 +42,7 @@ RUN_TIME = {
                                   ('rclpy', 'rcl_interfaces', 'rosgraph_msgs',
                                    'builtin_interfaces')),
     'ros-jazzy-common-interfaces': _ros('sensor_msgs', 'std_msgs', 'diagnostic_msgs',
-                                        'std_srvs'),
+                                        'std_srvs', 'visualization_msgs', 'geometry_msgs'),
     'ros-jazzy-ament-index-python': _ros('ament_index_python'),
     'numpy': Dependency(('python3-numpy',), ('numpy',)),
     'scipy': Dependency(('python3-scipy',), ('scipy',)),
@@ -57,13 +57,23 @@ RUN_TIME = {
     'tqdm': Dependency(('python3-tqdm',), ('tqdm',)),
     'mcap': Dependency((), ('mcap',), why='pip only: rosdistro has no key for mcap '
                                           '(mcap-ros2-support is another package)'),
+    'foxglove-sdk': Dependency((), ('foxglove',), why='pip only: rosdistro has no key for the '
+                                                      'Foxglove SDK'),
+    # design_sweep's engine and its dataset: rosdistro has no key for any of the three.
+    'dask': Dependency((), why="distributed's task graphs, not imported here; pip only: "
+                               'rosdistro has no key for dask'),
+    'distributed': Dependency((), ('distributed',),
+                              why='pip only: rosdistro has no key for distributed'),
+    'pyarrow': Dependency((), ('pyarrow',), why='pip only: rosdistro has no key for pyarrow'),
 }
 
 # ROS packages that are not on PyPI (so not in requirements.txt): the launch files'.
 ROS_ONLY = ('launch', 'launch_ros')
+# ROS packages the launch files start but do not import (view.launch.py).
+LAUNCHED = ('robot_state_publisher', 'rviz2', 'rqt_plot')
 
 # Modules of the package that import what only `make bench` and the tests run.
-NOT_RUN_TIME = {'mujoco': 'core.mujoco_rig is the simulator peer of `make bench`; '
+NOT_RUN_TIME = {'mujoco': 'peers.mujoco_rig is the simulator peer of `make bench`; '
                           'no node or tool imports it'}
 
 # requirements.txt's part "== tests, linters and the benchmark only ==" -> test_depend.
@@ -74,6 +84,13 @@ TESTS = {
     'mujoco': Dependency(('python3-mujoco-pip',)),
     'pytest': Dependency(('python3-pytest',)),
     'hypothesis': Dependency(('python3-hypothesis',)),
+    'yourdfpy': Dependency((), why='pip only: rosdistro has no key for yourdfpy (test_rig_'
+                                   'description parses the URDF with it)'),
+    'websockets': Dependency(('python3-websockets',)),
+    'protobuf': Dependency(('python3-protobuf',)),
+    # The key ament_mypy depends on (ament_lint's package.xml).
+    'mypy': Dependency(('python3-mypy',)),
+    'mcap-ros2-support': Dependency(('mcap-ros2-support',)),  # rosdep/python.yaml, pip
     **{name: Dependency((), why='a plugin ament_flake8 runs: ament_flake8 brings it')
        for name in ('flake8', 'flake8-builtins', 'flake8-comprehensions', 'flake8-docstrings',
                     'flake8-import-order', 'flake8-quotes')},
@@ -128,7 +145,7 @@ def test_every_run_time_requirement_has_its_rosdep_key_or_a_reason():
 
 def test_package_xml_declares_exactly_the_run_time_keys():
     keys = [key for dependency in RUN_TIME.values() for key in dependency.keys]
-    assert sorted(package_xml('exec_depend')) == sorted([*keys, *ROS_ONLY])
+    assert sorted(package_xml('exec_depend')) == sorted([*keys, *ROS_ONLY, *LAUNCHED])
 
 
 def test_every_test_requirement_has_its_rosdep_key_or_a_reason():

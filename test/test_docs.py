@@ -30,9 +30,7 @@ def test_the_parameters_page_lists_every_parameter_with_its_default_and_unit():
     for line in page.splitlines():
         if line.startswith('| `'):
             rows.setdefault(line.split('|')[1].strip(' `'), []).append(line)
-    specs = (gen_docs.config.ALL_PARAMETERS + gen_docs.config.RECORDER_PARAMETERS
-             + gen_docs.config.ENCODER_DRIVER_PARAMETERS)
-    for spec in specs:
+    for spec in gen_docs.node_parameters.ALL_PARAMETERS:
         unit = f'| {spec.unit} |' if spec.unit != '-' else '|  |'
         default = f'| {gen_docs._value(spec.default)} |'
         assert any(unit in row and default in row for row in rows.get(spec.name, ())), spec.name

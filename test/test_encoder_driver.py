@@ -22,9 +22,10 @@ from musculo_ros.can import cia406
 from musculo_ros.can.bus import bus_options, open_bus
 from musculo_ros.can.protocols import SDO_TIMEOUT
 from musculo_ros.can.sim_encoder import SimulatedEncoder
-from musculo_ros.core.config import check_value, ENCODER_DRIVER_PARAMETERS, load_parameter_file
+from musculo_ros.core.config import check_value, load_parameter_file
 from musculo_ros.core.encoder import EncoderScaling
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import ENCODER_DRIVER_PARAMETERS
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.encoder_driver import EncoderDriver
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments

@@ -20,7 +20,7 @@ from conftest import executable, wait_until
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 
-NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver')
+NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver', 'rig_view')
 # Wall seconds before a test calls a node hung: a guard only. A stop within the
 # node's grace (1.5 s) shows as exit 0 and no stack dump; a node still running
 # after it exits 1 with its stacks (test_shutdown.py): that, not a wall-clock
@@ -156,6 +156,7 @@ def test_a_busy_node_stops_within_the_grace_period(tmp_path):
     ('sim_rig', {'geometry__b1': 0.3}, 'geometry.b1: eq:assum2'),
     ('sim_rig', {'initial_tensions': [1.0, -2.0]}, 'initial_tensions: must be 2 finite'),
     ('stability_monitor', {'tolerance': -1.0}, 'tolerance: '),
+    ('rig_view', {'view_rate': 0.0}, 'view_rate: must lie in [0.1, 1000] Hz, got 0.0'),
     ('commander', {'thetad': 0.3}, 'thetad: unknown parameter: no musculo_ros node has it '
                                    '(did you mean theta_d?)'),
     ('sim_rig', {'geometry__LO': 0.3}, 'geometry.LO: unknown parameter'),

@@ -166,6 +166,42 @@ def test_motion_figure_is_a_png_of_the_plot_size(tmp_path):
     assert_drawn_png(path, figures.PLOT_SIZE_PX)
 
 
+def test_the_overlay_draws_every_trial_and_its_model(tmp_path, monkeypatch):
+    drawn = _drawn(monkeypatch)
+    trials = []
+    for k, start in enumerate((-0.8, -0.4, 0.2)):
+        t = np.linspace(0.0, 3.0 - 0.5 * k, 301)
+        theta = 0.26 + (start - 0.26) * np.exp(-2.0 * t)
+        trials.append((f'trial {k}', t, theta, t, theta + 1e-3 * (k + 1)))
+    path = figures.overlay_figure(tmp_path / 'o.png', trials, 0.26, -1.0, 1.5, title='three')
+    assert_drawn_png(path, figures.PLOT_SIZE_PX)
+    lines = {line.get_label(): line for line in drawn[0].axes[0].get_lines()}
+    for label, t, theta, model_t, model_theta in trials:
+        assert np.array_equal(lines[label].get_xdata(), t)
+        assert np.array_equal(lines[label].get_ydata(), theta)
+        assert np.array_equal(lines[f'model of {label}'].get_ydata(), model_theta)
+    # One colour a trial; every model in the model's colour, dotted.
+    colours = {lines[label].get_color() for label, *_ in trials}
+    assert len(colours) == 3
+    assert {lines[f'model of {label}'].get_linestyle() for label, *_ in trials} == {':'}
+    legend = [text.get_text() for text in drawn[0].legends[0].get_texts()]
+    assert legend[:3] == ['trial 0', 'trial 1', 'trial 2'] and 'model' in legend
+    # The longest trial sets the time axis.
+    assert drawn[0].axes[0].get_xlim() == (0.0, 3.0)
+
+
+def test_the_overlay_refuses_a_trial_with_half_a_model(tmp_path):
+    t = np.linspace(0.0, 1.0, 11)
+    with pytest.raises(InvalidParameter) as error:
+        figures.overlay_figure(tmp_path / 'o.png', [('a', t, t, t, t), ('b', t, t, t, None)],
+                               0.2, 0.0, 1.0)
+    assert error.value.parameter == 'trials[1]'
+    with pytest.raises(InvalidParameter) as error:
+        figures.overlay_figure(tmp_path / 'o.png', [], 0.2, 0.0, 1.0)
+    assert error.value.parameter == 'trials'
+    assert not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize('name', ['paper_rig_unstable'])  # theta(0) < 0 < theta_d
 def test_rig_figure_is_a_png_of_the_rig_size(paper_config, tmp_path, name):
     config = paper_config(name)

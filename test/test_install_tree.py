@@ -1,6 +1,7 @@
 """The install tree that ``ros2 run`` and ``ros2 launch`` rely on."""
 
 import ast
+import json
 import os
 import pathlib
 
@@ -13,7 +14,7 @@ import yaml
 
 EXECUTABLES = ('sim_rig', 'commander', 'stability_monitor', 'stability_report',
                'closed_loop_demo', 'encoder_driver', 'basin_map', 'recorder', 'stability_map',
-               'analyze_bag')
+               'analyze_bag', 'rig_view', 'rig_description', 'design_sweep')
 
 
 def test_tests_run_against_the_install_tree():
@@ -195,3 +196,49 @@ def test_the_parameter_files_theta_d_holds_unless_theta_d_is_given(launch_file, 
     parameters = _commander_parameters(path, params_file, given)
     assert parameters[0] == str(params_file)
     assert _theta_d_of_the_commander_given(parameters, tmp_path) == expected
+
+
+def test_view_launch_file_starts_the_view_beside_robot_state_publisher_and_rviz():
+    share = pathlib.Path(get_package_share_directory('musculo_ros'))
+    path = share / 'launch' / 'view.launch.py'
+    compile(path.read_text(), str(path), 'exec')
+    nodes = {n['executable'].value: n for n in _launch_nodes(path)}
+    assert sorted(nodes) == ['rig_view', 'robot_state_publisher', 'rqt_plot', 'rviz2']
+    assert {n['package'].value for n in nodes.values()} == {
+        'musculo_ros', 'robot_state_publisher', 'rviz2', 'rqt_plot'}
+    executable('rig_view')
+    executable('rig_description')  # what robot_state_publisher's URDF comes from
+    assert _launch_arguments(path) == {'params_file', 'rviz', 'plot', 'foxglove'}
+    # robot_state_publisher publishes /robot_description there, so rig_view does not.
+    assert "'publish_description': False" in ast.unparse(nodes['rig_view']['parameters'])
+    assert "'rig_description'" in path.read_text()
+    assert (share / 'rviz' / 'rig.rviz').is_file()
+
+
+def test_the_rviz_and_foxglove_files_are_installed_and_show_what_the_package_publishes():
+    share = pathlib.Path(get_package_share_directory('musculo_ros'))
+    for name in ('rviz/rig.rviz', 'foxglove/rig_layout.json'):
+        assert (share / name).read_text() == (REPO / name).read_text()
+    rviz = yaml.safe_load((share / 'rviz' / 'rig.rviz').read_text())
+    manager = rviz['Visualization Manager']
+    assert manager['Global Options']['Fixed Frame'] == 'rig_base'
+    displays = {d['Class']: d for d in manager['Displays']}
+    model = displays['rviz_default_plugins/RobotModel']
+    assert model['Description Topic']['Value'] == '/robot_description'
+    assert model['Description Topic']['Durability Policy'] == 'Transient Local'
+    assert displays['rviz_default_plugins/MarkerArray']['Topic']['Value'] == '/rig_markers'
+    layout = json.loads((share / 'foxglove' / 'rig_layout.json').read_text())
+    panels = layout['configById']
+    # Every topic a panel names is one that rig_view, its Foxglove server or the
+    # other nodes publish.
+    from musculo_ros.nodes import foxglove_view
+    published = {'/joint_states', '/theta_d', '/tension_setpoints', '/diagnostics',
+                 '/rig_markers', '/robot_description', foxglove_view.SCENE_TOPIC,
+                 *foxglove_view.SCHEMAS}
+    named = set(panels['3D!rig']['topics'])
+    named |= {path['value'].split('.')[0] for panel in panels.values()
+              for path in panel.get('paths', [])}
+    named.add(panels['DiagnosticSummary!diagnostics']['topicToRender'])
+    assert named <= published, named - published
+    assert {'/rig_scene', '/rig_markers'} <= set(panels['3D!rig']['topics'])
+    assert panels['3D!rig']['followTf'] == 'rig_base'

@@ -1,15 +1,14 @@
 """The stability monitor's rules: commands, mismatches, levels and status values, without ROS."""
 
-import math
-
 from musculo_ros.core.config import config_from_parameters
-from musculo_ros.core.convergence import ConvergenceTracker, RunState
+from musculo_ros.core.convergence import ConvergenceTracker
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import internal_force, joint_torque, potential_slope
 from musculo_ros.core.monitor_rules import (
-    classify_command, CommandKind, Level, level_and_message, MISMATCH_PATIENCE, MismatchWatch,
-    run_key, several_sources, status_of_session, status_values, text)
+    classify_command, CommandKind, level_and_message, MISMATCH_PATIENCE, MismatchWatch,
+    run_key, same_direction, several_sources, status_of_session, status_values)
 from musculo_ros.core.stability import analyse
+from musculo_ros.core.vocabulary import ExactVerdict, Level, RunState
 import numpy as np
 import pytest
 
@@ -109,6 +108,21 @@ def test_new_same_and_rescaled_commands(paper_config):
                                 analysed) is CommandKind.RESCALED
     other = theta_d + 0.2
     assert classify_command(geometry, other, v(config, other), analysed) is CommandKind.NEW
+
+
+def test_same_direction_is_a_positive_scaling():
+    reference = np.array([7.84, 7.03])
+    for scale in (0.5, 0.01, 1.0 + 1e-6, 100.0):  # the setpoints of a ramp
+        assert same_direction(reference * scale, reference)
+    assert same_direction(list(reference * 3.0), tuple(reference))
+    assert same_direction(reference * (1.0 + 1e-10), reference)  # a resend, rounded
+    # Turned by more than SAME_COMMAND: another direction.
+    assert not same_direction([7.84, 7.03 * (1.0 + 1e-7)], reference)
+    assert not same_direction([7.03, 7.84], reference)
+    # No direction: all zero, or a negative scaling.
+    assert not same_direction([0.0, 0.0], reference)
+    assert not same_direction(reference, [0.0, 0.0])
+    assert not same_direction(-reference, reference)
 
 
 def test_at_one_theta_d_balanced_tensions_lie_on_one_ray(paper_config):
@@ -248,7 +262,7 @@ def test_a_stable_theta_d_the_theorem_does_not_guarantee_is_a_warning(paper_conf
     config = with_values(base, theta_d=theta_d, theta0=theta_d - 0.2)
     analysis = analyse(config, with_stable_set=False)
     assert not analysis.theorem.holds
-    assert analysis.exact_verdict == 'asymptotically_stable'
+    assert analysis.exact_verdict is ExactVerdict.ASYMPTOTICALLY_STABLE
     tracker, seen = run_config(config, 4.0)
     levels = {(state, level, message) for state, level, message in seen}
     assert levels == {
@@ -304,7 +318,8 @@ def test_status_values_of_a_converged_run(paper_config):
     tracker, _ = run_config(config, 8.0, command_at=0.5)
     values = status_values(tracker, 'abc123')
     assert tuple(values) == STATUS_KEYS
-    assert all(isinstance(value, str) for value in values.values())
+    # Plain text, no enum member: the message carries exactly these strings.
+    assert all(type(value) is str for value in values.values())
     assert values['session'] == 'abc123'
     assert values['run'] == 'abc123/1'
     assert values['state'] == 'converged'
@@ -369,19 +384,6 @@ def test_a_status_belongs_to_its_own_session_only(paper_config):
     forged = dict(mine, run=run_key('a1b2x', 1))
     assert not status_of_session(forged, 'a1b2')
     assert not status_of_session({}, 'a1b2')
-
-
-# --- text ----------------------------------------------------------------------------
-
-@pytest.mark.parametrize('value, expected', [
-    (None, 'none'), (True, 'true'), (False, 'false'), (np.bool_(True), 'true'),
-    (np.bool_(False), 'false'), (math.nan, 'nan'), (np.float64('nan'), 'nan'),
-    (math.pi, '3.14159265'), (2.0 / 3.0, '0.666666667'), (-1.0 / 7.0, '-0.142857143'),
-    (1.0, '1'), (0.0, '0'), (1234567890.5, '1.23456789e+09'), (1.5e-12, '1.5e-12'),
-    (np.float64(math.e), '2.71828183'), (math.inf, 'inf'), (7, '7'), ('converged', 'converged'),
-])
-def test_text(value, expected):
-    assert text(value) == expected
 
 
 # --- one source of joint states -------------------------------------------------------

@@ -1,10 +1,10 @@
 """The MuJoCo model of the rig against the package's model of it."""
 
 import mujoco
-from musculo_ros.core import mujoco_rig
 from musculo_ros.core.dynamics import PenalisedRig, penalty_torque
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.stability import analyse
+from musculo_ros.peers import mujoco_rig
 import numpy as np
 import pytest
 

@@ -9,10 +9,11 @@ import cantools
 from conftest import DEADLINE
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import MalformedFrame, NmtState
-from musculo_ros.can.protocols import (Cia406Protocol, DbcProtocol, make_protocol, Position,
-                                       PROTOCOLS, Rebooted, StartFailed)
-from musculo_ros.core.config import default_parameters, ENCODER_PARAMETERS
+from musculo_ros.can.protocols import (Cia406Protocol, DbcProtocol, EncoderProtocol,
+                                       make_protocol, Position, PROTOCOLS, Rebooted, StartFailed)
+from musculo_ros.core.config import default_parameters
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import ENCODER_PARAMETERS
 import pytest
 
 DBC_FILE = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'joint_encoder.dbc'
@@ -32,6 +33,30 @@ def test_the_registry_builds_each_protocol_by_name():
     with pytest.raises(InvalidParameter) as error:
         make_protocol(values(encoder__protocol='ssi'))
     assert error.value.parameter == 'encoder.protocol'
+
+
+def test_a_protocol_missing_a_method_cannot_be_made():
+    class NoDecoding(EncoderProtocol):  # everything but handle
+        @classmethod
+        def from_parameters(cls, values):
+            return cls()
+
+        def can_ids(self):
+            return (0x190,)
+
+        def describe(self):
+            return 'no decoding'
+    with pytest.raises(TypeError, match='handle'):
+        NoDecoding()
+
+
+def test_a_protocol_without_a_start_sequence_keeps_the_defaults():
+    # The DBC protocol asks nothing of the encoder and knows no NMT state.
+    protocol = DbcProtocol(str(DBC_FILE), 'JointEncoder', 'position_counts')
+    assert protocol.check() is None and protocol.start() == []
+    assert not protocol.wants_start()
+    assert protocol.emergencies == 0 and protocol.state is None
+    assert protocol.field_range == 0
 
 
 def test_cia406_listens_to_its_node_only():

@@ -15,10 +15,10 @@ import subprocess
 import time
 
 from conftest import DEADLINE, executable, wait_until
+from musculo_ros.bag.reader import read_run
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.recorder import Recorder
-from musculo_ros.tools.bags import read_run
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
@@ -77,6 +77,34 @@ def test_records_every_message_and_the_latched_target(in_process, tmp_path, stor
                      '/tension_setpoints': 'std_msgs/msg/Float64MultiArray'}
     stamps = [stamp for stamp, _ in messages['/joint_states']]
     assert stamps == sorted(stamps) and stamps[0] > 0  # receive times on the node's clock
+
+
+def test_rclpy_profiles_convert_to_the_recorders_qos_by_rmw_number():
+    from musculo_ros.core.recording import Durability, History, Liveliness, Reliability
+    from musculo_ros.core.recording import requested_qos
+    from musculo_ros.nodes.recorder import offered_qos, subscription_profile
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy
+    for policy, ours in ((HistoryPolicy, History), (ReliabilityPolicy, Reliability),
+                         (DurabilityPolicy, Durability), (LivelinessPolicy, Liveliness)):
+        # (rclpy has dropped the deprecated MANUAL_BY_NODE, which rosbag2 still knows.)
+        assert all(ours[m.name] == m.value for m in policy)
+    profile = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=3,
+                         reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         deadline=Duration(seconds=1.5), lifespan=Duration(nanoseconds=7),
+                         liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+                         liveliness_lease_duration=Duration(seconds=2))
+    offer = offered_qos(profile)
+    assert (offer.history, offer.depth, offer.reliability, offer.durability) == (
+        History.KEEP_ALL, 3, Reliability.BEST_EFFORT, Durability.TRANSIENT_LOCAL)
+    assert (offer.deadline, offer.lifespan, offer.liveliness_lease_duration) == (
+        1_500_000_000, 7, 2_000_000_000)
+    assert offer.liveliness is Liveliness.MANUAL_BY_TOPIC
+    subscribe = subscription_profile(requested_qos([offer], 1000))
+    assert (subscribe.history, subscribe.depth, subscribe.reliability, subscribe.durability) \
+        == (HistoryPolicy.KEEP_LAST, 1000, ReliabilityPolicy.BEST_EFFORT,
+            DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def test_the_offered_qos_goes_into_the_bag(in_process, tmp_path):

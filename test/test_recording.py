@@ -1,42 +1,25 @@
-"""The recorder's decisions and its bag writer, without ROS: QoS rules, bags read back."""
+"""The recorder's QoS rule, without ROS or a bag: what to ask of a topic's publishers."""
 
-import datetime
-import errno
-import pathlib
-import sqlite3
-import subprocess
-import sys
-
-from musculo_ros.core import recording
-from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.recording import BagWriter, default_output, INFINITE, qos_time, refuses
-from musculo_ros.core.recording import requested_qos, Storage
-from musculo_ros.tools.bags import read_run
-import numpy as np
+from musculo_ros.core.recording import Durability, History, INFINITE_NS, Liveliness, Qos
+from musculo_ros.core.recording import refuses, Reliability, requested_qos
 import pytest
-from rosbags.highlevel import AnyReader
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
-from rosbags.typesys import get_typestore, Stores
-
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def _offer(reliability, durability):
-    return Qos(QosHistory.KEEP_LAST, 10, reliability, durability, INFINITE, INFINITE,
-               QosLiveliness.AUTOMATIC, INFINITE, False)
+    return Qos(History.KEEP_LAST, 10, reliability, durability)
 
 
-RELIABLE_VOLATILE = _offer(QosReliability.RELIABLE, QosDurability.VOLATILE)
-RELIABLE_LATCHED = _offer(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)
-BEST_EFFORT = _offer(QosReliability.BEST_EFFORT, QosDurability.VOLATILE)
+RELIABLE_VOLATILE = _offer(Reliability.RELIABLE, Durability.VOLATILE)
+RELIABLE_LATCHED = _offer(Reliability.RELIABLE, Durability.TRANSIENT_LOCAL)
+BEST_EFFORT = _offer(Reliability.BEST_EFFORT, Durability.VOLATILE)
 
 
 @pytest.mark.parametrize('offers,reliability,durability', [
-    ([RELIABLE_VOLATILE], QosReliability.RELIABLE, QosDurability.VOLATILE),
-    ([RELIABLE_LATCHED], QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL),
-    ([RELIABLE_LATCHED, RELIABLE_VOLATILE], QosReliability.RELIABLE, QosDurability.VOLATILE),
-    ([BEST_EFFORT, RELIABLE_LATCHED], QosReliability.BEST_EFFORT, QosDurability.VOLATILE),
-    ([], QosReliability.RELIABLE, QosDurability.VOLATILE),
+    ([RELIABLE_VOLATILE], Reliability.RELIABLE, Durability.VOLATILE),
+    ([RELIABLE_LATCHED], Reliability.RELIABLE, Durability.TRANSIENT_LOCAL),
+    ([RELIABLE_LATCHED, RELIABLE_VOLATILE], Reliability.RELIABLE, Durability.VOLATILE),
+    ([BEST_EFFORT, RELIABLE_LATCHED], Reliability.BEST_EFFORT, Durability.VOLATILE),
+    ([], Reliability.RELIABLE, Durability.VOLATILE),
 ])
 def test_the_request_is_the_strongest_every_publisher_serves(offers, reliability, durability):
     request = requested_qos(offers, 1000)
@@ -53,205 +36,11 @@ def test_a_publisher_refuses_what_it_cannot_serve():
     assert not refuses(RELIABLE_VOLATILE, requested_qos([BEST_EFFORT], 10))
 
 
-def test_durations_convert_with_jazzys_infinity():
-    assert qos_time(1_500_000_000) == (1, 500_000_000)
-    assert qos_time(0) == (0, 0)
-    # What Jazzy's rmw reports for a duration never set, and rosbag2 writes.
-    assert qos_time(2**63 - 1) == INFINITE == (9223372036, 854775807)
-
-
-# Fill a bag in a process whose files may not grow beyond a limit (a full disk),
-# on a clock that flushes every 100 messages; say what the bag holds and lost.
-_LIMITED = """
-import resource, sys
-from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.recording import BagWriter
-from test_recording import _joint_state
-resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
-ticks = iter(range(10**6))
-bag = BagWriter(sys.argv[1], sys.argv[2], flush_period=100, clock=lambda: next(ticks))
-bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-try:
-    for k in range(20000):
-        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
-    bag.close()
-except InvalidParameter as error:
-    print('write' if not bag.closed else 'close', error)
-bag.close()
-print(bag.counts()[0].count, sum(item.count for item in bag.lost()))
-"""
-
-
-@pytest.mark.parametrize('storage', list(Storage))
-def test_a_bag_that_cannot_grow_keeps_and_counts_what_reached_the_file(tmp_path, storage):
-    done = subprocess.run([sys.executable, '-c', _LIMITED, str(tmp_path / 'bag'), storage],
-                          capture_output=True, text=True, timeout=120,
-                          cwd=pathlib.Path(__file__).parent)
-    assert done.returncode == 0, done.stderr
-    failure, counts = done.stdout.strip().splitlines()
-    where, text = failure.split(' ', 1)
-    assert where in ('write', 'close')
-    # The reason as the storage gives it: EFBIG, or sqlite's own words for it.
-    reason = {Storage.MCAP: 'File too large', Storage.SQLITE3: 'disk I/O error'}[storage]
-    assert text == f'output: cannot write the bag {tmp_path / "bag"}: {reason}'
-    held, lost = map(int, counts.split())
-    assert held > 0 and lost > 0
-    # The bag is finished with what reached the file, and says so.
-    recording = read_run(tmp_path / 'bag')
-    assert len(recording.t) == held
-    assert np.array_equal(recording.theta, 0.01 * np.arange(held))
-    metadata = (tmp_path / 'bag' / 'metadata.yaml').read_text()
-    assert f'message_count: {held}\n' in metadata
-
-
-def _bag_on_a_test_clock(path, storage, count, during=None):
-    """Write ``count`` joint states at 1 kHz on the writer's own clock, flushed every second."""
-    now = [0.0]
-    bag = BagWriter(path, storage, flush_period=1.0, clock=lambda: now[0])
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    for k in range(count):
-        now[0] = 0.001 * k
-        bag.write('/joint_states', 10**9 + k * 10**6, _joint_state(k * 10**6, 0.01 * k))
-        if during is not None:
-            during(k)
-    return bag
-
-
-def test_a_failed_bag_with_no_room_for_its_summary_is_left_cut_short(tmp_path, monkeypatch):
-    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.MCAP, 2500)
-    (on_file,) = bag.counts(on_file=True)
-
-    # The disk is full: the write fails, and after the cut back to the last whole
-    # chunk the summary does not fit either.
-    def full():
-        raise OSError(errno.EFBIG, 'File too large')
-    with pytest.raises(InvalidParameter, match='output: cannot write the bag .*File too large'):
-        bag._guard(full)
-    monkeypatch.setattr(bag._writer, 'close', lambda: full())
-    bag.close()
-    assert not bag.summary_written
-    # No metadata.yaml, which would promise a complete file: the bag is what a killed
-    # recorder leaves, read up to the cut, holding exactly what had reached the file.
-    assert not (tmp_path / 'bag' / 'metadata.yaml').exists()
-    cut = read_run(tmp_path / 'bag')
-    assert cut.recovered.startswith('no metadata.yaml, the mcap file ends early')
-    assert len(cut.t) == on_file.count == 2001
-    assert np.array_equal(cut.theta, 0.01 * np.arange(2001))
-    assert [item.count for item in bag.lost()] == [2500 - 2001]
-
-
-def test_what_is_written_reaches_the_file_within_the_flush_period(tmp_path):
-    def read_while_writing(k):
-        if k == 1999:
-            # Read by another reader while the writer still writes, as after a kill.
-            cut = read_run(tmp_path / 'bag')
-            assert cut.recovered.startswith('no metadata.yaml, the mcap file ends early')
-            assert 1000 <= len(cut.t) <= 2000
-            assert np.array_equal(cut.theta, 0.01 * np.arange(len(cut.t)))
-    # 2.5 s at 1 kHz on the writer's clock: some 250 KiB, a quarter of a 1 MiB chunk.
-    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.MCAP, 2500, read_while_writing)
-    assert [item.count for item in bag.counts(on_file=True)] == [2001]
-    bag.close()
-    assert len(read_run(tmp_path / 'bag').t) == 2500
-
-
-def test_a_sqlite3_bag_is_committed_within_the_flush_period(tmp_path):
-    bag = _bag_on_a_test_clock(tmp_path / 'bag', Storage.SQLITE3, 1500)
-    # Read by another connection while the writer still holds the database.
-    committed = read_run(tmp_path / 'bag' / 'bag.db3')
-    assert len(committed.t) == 1001
-    bag.close()
-
-
-def test_a_rival_that_claims_the_path_first_gets_one_refusal(tmp_path, monkeypatch):
-    # The window between the check and the claim: a second recorder started at
-    # once on the same output (or on the default name, in the same second).
-    real = recording.get_typestore
-
-    def rival_claims_it(store):
-        (tmp_path / 'bag').mkdir()
-        return real(store)
-    monkeypatch.setattr(recording, 'get_typestore', rival_claims_it)
-    with pytest.raises(InvalidParameter, match=r'^output: .*bag exists; a bag is never '
-                                               r'overwritten'):
-        BagWriter(tmp_path / 'bag')
-    assert list((tmp_path / 'bag').iterdir()) == []
-
-
-@pytest.mark.parametrize('storage', list(Storage))
-def test_the_bag_names_the_ros_distribution_as_rosbag2_does(tmp_path, storage):
-    bag = BagWriter(tmp_path / 'bag', storage)
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    bag.write('/joint_states', 1, _joint_state(0, 0.0))
-    bag.close()
-    metadata = (tmp_path / 'bag' / 'metadata.yaml').read_text()
-    assert '\n  ros_distro: jazzy\n' in metadata and 'rosbags' not in metadata
-    if storage is Storage.SQLITE3:
-        with sqlite3.connect(tmp_path / 'bag' / 'bag.db3') as connection:
-            assert connection.execute('SELECT ros_distro FROM schema').fetchall() == [
-                ('jazzy',)]
-
-
-def test_the_default_name_is_that_of_ros2_bag_record():
-    when = datetime.datetime(2026, 12, 13, 17, 4, 5)
-    assert default_output(when) == 'rosbag2_2026_12_13-17_04_05'
-
-
-def _joint_state(stamp_ns, theta):
-    seconds, nanoseconds = divmod(stamp_ns, 10**9)
-    header = TYPESTORE.types['std_msgs/msg/Header'](
-        stamp=TYPESTORE.types['builtin_interfaces/msg/Time'](sec=seconds, nanosec=nanoseconds),
-        frame_id='')
-    message = TYPESTORE.types['sensor_msgs/msg/JointState'](
-        header=header, name=['joint1'], position=np.array([theta]),
-        velocity=np.array([0.0]), effort=np.array([], dtype=np.float64))
-    return TYPESTORE.serialize_cdr(message, 'sensor_msgs/msg/JointState')
-
-
-@pytest.mark.parametrize('storage', list(Storage))
-def test_a_bag_reads_back_with_the_jazzy_types_and_the_offered_qos(tmp_path, storage):
-    path = tmp_path / 'bag'
-    bag = BagWriter(path, storage)
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [RELIABLE_VOLATILE])
-    bag.add_topic('/theta_d', 'std_msgs/msg/Float64', [RELIABLE_LATCHED])
-    written = [(1_000_000_000 + k * 1_000_000, _joint_state(k * 1_000_000, 0.01 * k))
-               for k in range(50)]
-    for stamp, data in written:
-        bag.write('/joint_states', stamp, data)
-    latched = TYPESTORE.serialize_cdr(TYPESTORE.types['std_msgs/msg/Float64'](data=0.2618),
-                                      'std_msgs/msg/Float64')
-    bag.write('/theta_d', 999_000_000, latched)
-    bag.close()
-    bag.close()  # a second close does nothing
-    assert [(c.topic, c.count) for c in bag.counts()] == [('/joint_states', 50), ('/theta_d', 1)]
-
-    with AnyReader([path], default_typestore=TYPESTORE) as reader:
-        connections = {c.topic: c for c in reader.connections}
-        assert connections['/joint_states'].msgtype == 'sensor_msgs/msg/JointState'
-        assert connections['/theta_d'].ext.offered_qos_profiles == [RELIABLE_LATCHED]
-        assert 'float64[] position' in connections['/joint_states'].msgdef.data
-        read = [(stamp, bytes(raw)) for connection, stamp, raw
-                in reader.messages([connections['/joint_states']])]
-        assert read == [(stamp, bytes(data)) for stamp, data in written]
-        theta = [reader.deserialize(raw, c.msgtype).position[0]
-                 for c, _, raw in reader.messages([connections['/joint_states']])]
-        assert np.allclose(theta, 0.01 * np.arange(50))
-    assert (path / 'metadata.yaml').is_file()
-
-
-def test_an_existing_output_is_never_overwritten(tmp_path):
-    (tmp_path / 'bag').mkdir()
-    (tmp_path / 'bag' / 'notes.txt').write_text('keep me')
-    with pytest.raises(InvalidParameter, match=r'^output: .*bag exists; a bag is never '
-                                               r'overwritten'):
-        BagWriter(tmp_path / 'bag')
-    assert (tmp_path / 'bag' / 'notes.txt').read_text() == 'keep me'
-    with pytest.raises(InvalidParameter, match='is not a directory'):
-        BagWriter(tmp_path / 'missing' / 'bag')
-
-
-def test_an_unknown_message_type_is_refused_naming_the_topic(tmp_path):
-    bag = BagWriter(tmp_path / 'bag', Storage.SQLITE3)
-    with pytest.raises(InvalidParameter, match='/odd: my_msgs/msg/Odd is not a ROS 2 Jazzy'):
-        bag.add_topic('/odd', 'my_msgs/msg/Odd')
-    bag.close()
+def test_a_request_keeps_the_last_messages_and_sets_no_duration():
+    request = requested_qos([RELIABLE_VOLATILE], 10)
+    assert request.history is History.KEEP_LAST
+    assert request.liveliness is Liveliness.AUTOMATIC
+    # Jazzy's rmw's infinity: the largest int64 of nanoseconds.
+    assert request.deadline == request.lifespan == request.liveliness_lease_duration == \
+        INFINITE_NS == 2**63 - 1
+    assert request.avoid_ros_namespace_conventions is False

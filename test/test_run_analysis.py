@@ -1,16 +1,17 @@
 """The measures, the model comparison and the fit of a recorded run, on arrays."""
 
+from dataclasses import replace
 import math
 
 from musculo_ros.core.config import config_from_parameters
-from musculo_ros.core.convergence import RestingPlace, RunState, SettlingFrom
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.fit import FitParameter
 from musculo_ros.core.model import commanded_tensions
-from musculo_ros.core.run_analysis import (analyse_recording, fit_rig, FitParameter,
-                                           MonitorSettings, overshoot, parse_fit_names,
-                                           Recording, settling_time, simulate, TensionSchedule,
-                                           usable_samples)
+from musculo_ros.core.observation import MonitorSettings
+from musculo_ros.core.recorded_run import Recording
+from musculo_ros.core.run_analysis import analyse_recording
+from musculo_ros.core.vocabulary import RestingPlace, RunState, SettlingFrom
 import numpy as np
 import pytest
 
@@ -57,37 +58,12 @@ def simulated(config, times, tensions, command_at=None, release_at=None, effort=
         theta_d_received=np.array([0.0]), theta_d_values=np.array([config.theta_d]))
 
 
-# --- the measures, against signals with known answers ---------------------------------------
-
-def test_settling_time_of_an_exponential_approach_is_tau_ln_50():
-    tau, dt = 0.3, 1e-3
-    t = np.arange(0.0, 3.0, dt)
-    theta = 0.2 - 0.5 * np.exp(-t / tau)
-    found = settling_time(t, theta, 0.2, 0.02 * 0.5)
-    assert abs(found - tau * math.log(50.0)) <= dt
-
-
-def test_settling_time_is_nan_when_the_record_ends_outside_the_band():
-    t = np.linspace(0.0, 1.0, 101)
-    assert math.isnan(settling_time(t, 0.2 - np.exp(-t), 0.2, 0.01))
-    assert settling_time(t, np.full(101, 0.2), 0.2, 0.01) == 0.0
-
-
-def test_overshoot_of_an_underdamped_response_is_its_first_peak():
-    sigma, omega, amplitude = 1.5, 12.0, 0.4
-    t = np.linspace(0.0, 3.0, 300001)
-    theta = 0.1 - amplitude * np.exp(-sigma * t) * np.cos(omega * t)
-    peak_time = (math.pi - math.atan(sigma / omega)) / omega
-    expected = amplitude * math.exp(-sigma * peak_time) * omega / math.hypot(sigma, omega)
-    assert overshoot(theta, 0.1, theta[0]) == pytest.approx(expected, rel=1e-6)
-    # From above theta_d the overshoot is below it.
-    mirrored = overshoot(0.2 - theta, 0.1, 0.1 + amplitude)
-    assert mirrored == pytest.approx(expected, rel=1e-6)
-
+# --- the whole analysis, against signals with known answers -------------------------------
 
 def test_a_constructed_approach_through_the_whole_analysis(paper_config):
     # An exponential approach (no effort, no setpoints: an encoder, weights by hand) is
-    # timed from the release, the first sample 0.01 rad from the held angle.
+    # timed from the release: from the last sample at the held angle before the first
+    # one 0.01 rad from it.
     config = paper_config('paper_rig_stable')
     tau, dt, step = 0.25, 1e-3, config.theta_d - config.theta0
     t = np.arange(0.0, 4.0, dt)
@@ -98,17 +74,17 @@ def test_a_constructed_approach_through_the_whole_analysis(paper_config):
     analysis = analyse_recording(recording, config)
     assert analysis.timed_from is SettlingFrom.RELEASE
     assert analysis.theta_d_source == 'params'
-    release = -tau * math.log(1.0 - 0.01 / step)
-    assert abs(analysis.t_start - release) <= dt
+    # Timed from the departure, the last sample at the held angle: here the first.
+    assert analysis.t_start == 0.0
     remaining = config.theta_d - analysis.theta_start
     expected = tau * math.log(step / (0.02 * remaining)) - analysis.t_start
-    assert abs(analysis.settling_time - expected) <= dt
+    assert abs(analysis.step_settling_time - expected) <= dt
     assert analysis.overshoot == 0.0
     assert analysis.verdict is RunState.CONVERGED
     assert analysis.ended_at is RestingPlace.THETA_D
     assert abs(analysis.final_error) < 1e-6
     # The monitor's band (1e-3 rad) is narrower than 2 % of this step (22 mrad).
-    assert analysis.monitor_settling_time > analysis.settling_time
+    assert analysis.settling_time > analysis.step_settling_time
 
 
 # --- the model against itself ------------------------------------------------------------
@@ -117,9 +93,10 @@ def test_the_paper_stable_simulation_matches_the_model_and_converges(paper_confi
     config = paper_config('paper_sim_stable')
     times = np.arange(0.0, 12.0, 0.01)
     # Loaded from t = 0 (sim_rig's initial_tensions); the commander's setpoint comes later.
+    # The monitor, hearing it at 1.5 s, times the run from the last joint state it had then.
     recording = simulated(config, times, command(config), setpoint_at=1.5)
     analysis = analyse_recording(recording, config)
-    assert analysis.t_start == 0.0
+    assert 1.5 - 0.01 <= analysis.t_start <= 1.5
     assert analysis.model_max < 1e-5
     assert analysis.verdict is RunState.CONVERGED
     assert analysis.ended_at is RestingPlace.THETA_D
@@ -127,6 +104,7 @@ def test_the_paper_stable_simulation_matches_the_model_and_converges(paper_confi
     assert analysis.consistent
     assert analysis.stability.theorem.holds
     assert 0.0 < analysis.settling_time < analysis.duration
+    assert 0.0 < analysis.step_settling_time < analysis.duration
 
 
 def test_a_step_command_is_timed_from_the_command(paper_config):
@@ -155,6 +133,7 @@ def test_a_run_that_ends_at_a_joint_limit(paper_config):
     assert analysis.theta[-1] == pytest.approx(config.dynamics.theta_min, abs=1e-3)
     assert analysis.theta[-1] == pytest.approx(analysis.equilibria[0].theta, abs=1e-6)
     assert math.isnan(analysis.settling_time)
+    assert math.isnan(analysis.step_settling_time)
     assert analysis.stability.exact_verdict == 'unstable'
     assert analysis.model_max < 1e-4  # through the contact with the penalty wall
 
@@ -167,13 +146,39 @@ def test_no_effort_and_no_setpoints_take_the_commanders_tensions_and_the_release
     recording.setpoint_received = np.zeros(0)
     recording.setpoints = np.zeros((0, 2))
     recording.theta_d_received = recording.theta_d_values = np.zeros(0)
-    analysis = analyse_recording(recording, config)
+    # Exact readings (no encoder counts): resolution 0.
+    exact = replace(MonitorSettings.from_parameters(), resolution=0.0)
+    analysis = analyse_recording(recording, config, exact)
     assert analysis.timed_from is SettlingFrom.RELEASE
     assert np.allclose(analysis.tensions, command(config))
     assert any('no setpoints' in note for note in analysis.notes)
-    assert 0.3 < analysis.t_start < 0.6
+    # Timed from the departure: the last sample at the held angle, at the release.
+    assert analysis.t_start == pytest.approx(0.3, abs=0.002)
     assert analysis.model_max < 1e-6
     assert analysis.verdict is RunState.CONVERGED
+
+
+@pytest.mark.parametrize('phase', (0.0, 0.25, 0.5, 0.75))
+def test_a_release_read_in_encoder_counts_starts_the_model_at_rest_at_the_release(
+        paper_config, phase):
+    config = paper_config('paper_rig_stable')
+    period = 0.005
+    times = np.arange(0.0, 3.0, period)
+    release_at = 0.3 + phase * period
+    recording = simulated(config, times, command(config), release_at=release_at, effort=False)
+    settings = MonitorSettings.from_parameters()  # 16384 counts a revolution
+    q = settings.resolution
+    recording.theta = q * np.floor(recording.theta / q)  # as the encoder reads (counts_of)
+    analysis = analyse_recording(recording, config, settings)
+    assert analysis.timed_from is SettlingFrom.RELEASE
+    # The departure: the last sample within one count of the held reading.
+    assert release_at - period < analysis.t_start < release_at + 2 * period
+    released = analysis.release
+    assert released.resolution == q
+    assert released.angle == pytest.approx(recording.theta[0] + q / 2)
+    assert analysis.t_start + released.instant == pytest.approx(release_at, abs=1e-3)
+    # Against the readings, off by up to a count: within a few counts at the most.
+    assert analysis.model_max < 3 * q
 
 
 def test_a_ramp_of_setpoints_is_one_command_and_the_model_follows_it(paper_config):
@@ -207,22 +212,6 @@ def test_a_ramp_of_setpoints_is_one_command_and_the_model_follows_it(paper_confi
     assert analysis.verdict is RunState.CONVERGED
 
 
-def test_simulate_integrates_a_batch_of_parameter_sets_as_each_alone(paper_config):
-    config = paper_config('paper_rig_stable')
-    schedule = TensionSchedule(np.array([0.0, 0.5]), np.array([command(config),
-                                                               0.9 * command(config)]))
-    t = np.linspace(0.0, 1.0, 51)
-    inertia = np.array([4e-3, 5e-3])
-    batch = simulate(config.geometry, config.dynamics, schedule, t, config.theta0, 0.0,
-                     inertia=inertia)
-    for k, value in enumerate(inertia):
-        alone = simulate(config.geometry, config.dynamics, schedule, t, config.theta0, 0.0,
-                         inertia=value)
-        assert alone.shape == t.shape
-        assert np.max(np.abs(batch[k] - alone)) < 1e-8
-    assert np.max(np.abs(batch[0] - batch[1])) > 1e-2
-
-
 # --- the fit -----------------------------------------------------------------------------
 
 @pytest.mark.parametrize('names,offset', [
@@ -254,102 +243,12 @@ def test_the_fit_recovers_inertia_and_viscosity_within_its_errors(paper_config, 
     assert fit.residual_std == pytest.approx(noise, rel=0.15)
 
 
-def _at_rest(config, noise, samples=200):
-    """Return a record of the link at rest at theta_d under the command, noise in rad."""
-    t = np.arange(samples) * 0.01
-    theta = config.theta_d + np.random.default_rng(15).normal(0.0, noise, samples)
-    schedule = TensionSchedule(np.array([-math.inf]), command(config)[None, :])
-    return schedule, t, theta
-
-
-def test_a_fit_on_fewer_than_ten_samples_an_unknown_is_refused(paper_config):
-    config = paper_config('paper_rig_stable')
-    names = (FitParameter.INERTIA, FitParameter.VISCOSITY, FitParameter.ZERO_OFFSET)
-    schedule, t, theta = _at_rest(config, 1e-4, samples=49)  # 5 unknowns with the start state
-    with pytest.raises(InvalidParameter, match=r'^--fit: .* are 5 unknowns: the fit needs 50 '
-                                               'joint states .*, the run has 49$'):
-        fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0, names)
-
-
-def test_a_fit_whose_jacobian_is_rank_deficient_is_refused(paper_config):
-    # A link that never moves shows no inertia and no viscosity.
-    config = paper_config('paper_rig_stable')
-    schedule, t, theta = _at_rest(config, 0.0)
-    with pytest.raises(InvalidParameter, match='^--fit: the record does not determine inertia '
-                                               'and viscosity: the Jacobian of the fit is '
-                                               'rank-deficient'):
-        fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0,
-                (FitParameter.INERTIA, FitParameter.VISCOSITY))
-
-
-def test_a_standard_error_above_its_value_is_warned_and_progress_is_told(paper_config):
-    # Noise on a link at rest: the Jacobian has full rank, but the record barely
-    # determines the parameters.
-    config = paper_config('paper_rig_stable')
-    schedule, t, theta = _at_rest(config, 1e-4)
-    told = []
-    fit = fit_rig(config.geometry, config.dynamics, schedule, t, theta, 0.0,
-                  (FitParameter.INERTIA, FitParameter.VISCOSITY, FitParameter.ZERO_OFFSET),
-                  progress=lambda integrations, rms: told.append((integrations, rms)))
-    for name in (FitParameter.INERTIA, FitParameter.VISCOSITY):
-        assert fit.errors[name] > fit.values[name]
-        assert any(w.startswith(f'fit: the standard error of {name} (') for w in fit.warnings)
-    assert len(fit.warnings) == 2  # not for the zero offset, which may well be zero
-    counts = [count for count, _ in told]
-    assert counts == list(range(1, len(counts) + 1)) and counts[-1] == fit.evaluations
-    assert all(rms > 0.0 for _, rms in told)
-
-
-def test_unusable_samples_are_dropped_with_a_note_of_count_and_stamps(paper_config):
-    config = paper_config('paper_rig_stable')
-    t = np.arange(1000) * 0.004
-    theta, omega = np.full(1000, 0.1), np.zeros(1000)
-    theta[::3] = np.nan
-    theta[900:950] = 1e300  # finite, but no rig's (17 NaN among them)
-    omega[961] = -2e3
-    recording = Recording(t, theta, omega, np.full(1000, np.nan), t, np.zeros(0),
-                          np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-    usable, notes = usable_samples(recording, config.dynamics)
-    assert notes == [
-        'dropped 317 of 1000 joint states with a non-finite angle or velocity, stamped '
-        '0.000 s to 3.996 s after the first',
-        'dropped 51 of 1000 joint states with an angle outside [-7.33, 7.854] rad (a turn beyond '
-        'the joint limits) or a speed above 1000 rad/s, stamped 3.600 s to 3.844 s after the '
-        'first']
-    assert len(usable.t) == 1000 - 317 - 51
-    assert np.all(usable.theta == 0.1) and np.all(usable.omega == 0.0)
-    assert len(usable.received) == len(usable.effort) == len(usable.t)
-    recording.theta[:] = np.inf
-    with pytest.raises(InvalidParameter, match="no usable joint state of 'joint1': dropped 1000"):
-        usable_samples(recording, config.dynamics)
-
-
-def test_fit_names_are_checked():
-    assert parse_fit_names('inertia, viscosity') == (FitParameter.INERTIA,
-                                                     FitParameter.VISCOSITY)
-    for text, word in (('inertia,mass', "'mass'"), ('', 'none'), ('inertia,inertia', 'twice')):
-        with pytest.raises(InvalidParameter, match=word) as raised:
-            parse_fit_names(text)
-        assert raised.value.parameter == '--fit'
-
-
 def test_monitor_settings_come_from_the_parameter_file_or_the_monitors_defaults():
     defaults = MonitorSettings.from_parameters()
     assert (defaults.tolerance, defaults.settle_window) == (1e-3, 0.5)
     assert MonitorSettings.from_parameters({'tolerance': 2e-3}).tolerance == 2e-3
     with pytest.raises(InvalidParameter, match='tolerance'):
         MonitorSettings.from_parameters({'tolerance': 'wide'})
-
-
-def test_setpoints_go_on_the_joint_clock_through_receive_times(paper_config):
-    config = paper_config('paper_rig_stable')
-    times = np.arange(0.0, 2.0, 0.01)
-    recording = simulated(config, times, command(config), effort=False)
-    recording.received = times + 1000.0  # the recorder's clock, far from the stamps'
-    placed = recording.on_joint_clock(np.array([1000.5, 1000.505, 1003.0]))
-    assert placed[0] == pytest.approx(0.5)
-    assert placed[1] == pytest.approx(0.51)
-    assert placed[2] == pytest.approx(times[-1] + 1003.0 - (times[-1] + 1000.0))
 
 
 def test_a_target_outside_the_joint_range_is_refused(paper_config):

@@ -5,9 +5,9 @@ import re
 import time
 
 from conftest import DEADLINE, Inbox, wait_until
-from musculo_ros.core.config import MAX_BURST
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import internal_force, joint_torque
+from musculo_ros.core.sim_schedule import MAX_BURST
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.sim_rig import MAX_LAG, SimRig
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
@@ -344,12 +344,16 @@ def test_several_setpoints_between_two_samples_apply_in_order(in_process, paper_
 
 # --- wake_rate: bursts of samples ----------------------------------------------------
 
+def _running_timer_periods(sim):
+    # The timers that run (the one-shot that answers a setpoint waits cancelled), in ns.
+    return [timer.timer_period_ns for timer in sim.timers if not timer.is_canceled()]
+
+
 def test_a_slow_wake_rate_publishes_every_sample_in_bursts_on_the_grid(in_process):
     # 1000 samples a second, at most 100 wake-ups: the timer wakes every 10 ms and
     # each wake-up publishes the ten samples due, none lost, stamps unchanged.
     sim, states, _ = _sim(in_process, publish_clock=True, rate=1000.0, wake_rate=100.0)
-    timer_periods = [timer.timer_period_ns for timer in sim.timers]
-    assert timer_periods == [10_000_000]
+    assert _running_timer_periods(sim) == [10_000_000]
     count = len(states)
     assert in_process.spin_until(lambda: len(states) > count + 300)
     stamps = np.array([_joint(m).t for m in states.messages])
@@ -358,9 +362,49 @@ def test_a_slow_wake_rate_publishes_every_sample_in_bursts_on_the_grid(in_proces
     assert np.array_equal(np.diff(k), np.ones(len(k) - 1))
 
 
+def test_a_setpoint_shows_in_a_joint_state_without_waiting_for_the_bursts_wake_up(
+        in_process, paper_config):
+    # Bursts of ten, as at the defaults, but 20 ms a sample: the first sample that
+    # shows a setpoint is hardly ever due already when it arrives. Then the
+    # bursts' timer is stopped, so that no next wake-up of theirs ever comes:
+    # each setpoint must wake the node itself, which publishes the samples due
+    # and, once it is due, the first one that shows it.
+    config = paper_config('paper_rig_stable')
+    sim, states, setpoints = _sim(in_process, publish_clock=True, rate=50.0, wake_rate=5.0)
+    bursts, = [timer for timer in sim.timers if not timer.is_canceled()]
+    bursts.cancel()
+    full = internal_force(config.geometry, config.theta_d, 7.84)
+    previous = np.zeros(2)
+    for share in (0.5, 1.0):
+        forces = share * full
+        count, sent_at = len(states), sim.sim_time()
+        setpoints.publish(topics.setpoint_message(forces))
+
+        def shown(count=count, forces=forces):
+            return any(_shows(_joint(m), config, forces) for m in states.messages[count:])
+        assert in_process.spin_until(shown)
+        samples = [_joint(m) for m in states.messages]
+        first = next(i for i in range(count, len(samples))
+                     if _shows(samples[i], config, forces))
+        # Before it the tensions in force, from it on the new ones; its stamp on
+        # the grid, not before the setpoint was sent.
+        assert all(_shows(s, config, previous) for s in samples[count:first])
+        assert all(_shows(s, config, forces) for s in samples[first:])
+        assert samples[first].t >= sent_at
+        previous = forces
+    k = _grid_indices([_joint(m).t for m in states.messages], 50.0)
+    assert np.array_equal(np.diff(k), np.ones(len(k) - 1))  # none skipped, none twice
+
+
+def _shows(sample, config, forces):
+    """Return whether a joint state's effort is the torque of ``forces`` at its angle."""
+    return sample.effort == pytest.approx(
+        float(joint_torque(config.geometry, sample.theta, forces)), abs=1e-12)
+
+
 def test_a_sample_rate_below_wake_rate_wakes_once_a_sample(in_process):
     sim, _, _ = _sim(in_process, rate=40.0, real_time_factor=2.0, wake_rate=100.0)
-    assert [timer.timer_period_ns for timer in sim.timers] == [12_500_000]
+    assert _running_timer_periods(sim) == [12_500_000]
 
 
 def test_a_wake_rate_that_would_overfill_the_queue_is_refused_with_the_reason(in_process):
@@ -381,7 +425,7 @@ def test_on_can_the_encoder_keeps_its_cycle_whatever_the_wake_rate(in_process):
     channel = f'sim-{uuid.uuid4().hex[:8]}'
     sim = in_process.node(SimRig, encoder_output='can', can__interface='virtual',
                           can__channel=channel, rate=500.0, wake_rate=100.0)
-    assert [timer.timer_period_ns for timer in sim.timers] == [2_000_000]
+    assert _running_timer_periods(sim) == [2_000_000]
 
 
 # --- hold and release, and sim_rig as a CAN encoder ---------------------------------

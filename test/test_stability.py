@@ -11,7 +11,8 @@ from musculo_ros.core.model import (internal_force, potential_slope, RigGeometry
                                     stiffness)
 from musculo_ros.core.stability import (analyse, check_theorem, equilibria, exact_stable_set,
                                         lemma_interval, linearise, resolve_theta0,
-                                        theorem_interval, theta0_bound)
+                                        theorem_interval, theta0_bound, verdict)
+from musculo_ros.core.vocabulary import EquilibriumKind, ExactVerdict
 import numpy as np
 import pytest
 
@@ -88,11 +89,29 @@ def test_stable_cases(paper_config, case):
     result = analyse(paper_config(case))
     assert result.theorem.holds
     assert result.stiffness > 0
-    assert result.exact_verdict == 'asymptotically_stable'
-    assert [e.theta for e in result.equilibria if e.kind == 'interior'] == \
+    assert result.exact_verdict is ExactVerdict.ASYMPTOTICALLY_STABLE
+    assert [e.theta for e in result.equilibria if e.kind is EquilibriumKind.INTERIOR] == \
         [pytest.approx(math.pi / 12, abs=1e-12)]
     config = paper_config(case)
     assert result.basin == (config.dynamics.theta_min, config.dynamics.theta_max)
+
+
+@pytest.mark.parametrize('stiffness_value, expected', [
+    (1e-3, ExactVerdict.ASYMPTOTICALLY_STABLE), (-1e-3, ExactVerdict.UNSTABLE),
+    (0.0, ExactVerdict.DEGENERATE)])
+def test_the_verdict_is_a_member_of_its_enum(paper_config, stiffness_value, expected):
+    config = paper_config('paper_rig_stable')
+    assert verdict(stiffness_value, (7.84, 7.84), config.geometry) is expected
+
+
+def test_the_analysis_as_a_document_holds_plain_text(paper_config):
+    # The JSON and YAML writers get the words, not enum members (yaml.safe_dump refuses those).
+    document = analyse(paper_config('paper_sim_unstable'), with_stable_set=False).as_dict()
+    assert type(document['exact']['verdict']) is str
+    assert document['exact']['verdict'] == 'unstable'
+    kinds = [equilibrium['kind'] for equilibrium in document['equilibria']]
+    assert all(type(kind) is str for kind in kinds)
+    assert set(kinds) == {'interior', 'joint_limit'}
 
 
 @pytest.mark.parametrize('case', ['paper_sim_unstable', 'paper_rig_unstable'])
@@ -100,13 +119,13 @@ def test_unstable_cases(paper_config, case):
     result = analyse(paper_config(case))
     assert not result.theorem.holds
     assert result.stiffness < 0
-    assert result.exact_verdict == 'unstable'
+    assert result.exact_verdict is ExactVerdict.UNSTABLE
     assert result.basin is None
     target = [e for e in result.equilibria if abs(e.theta - math.pi / 12) < 1e-9]
     assert len(target) == 1 and not target[0].stable
     # Falling off theta_d towards the lower limit ends resting on the penalty there.
     lower = min(result.equilibria, key=lambda e: e.theta)
-    assert lower.kind == 'joint_limit' and lower.stable
+    assert lower.kind is EquilibriumKind.JOINT_LIMIT and lower.stable
     assert lower.theta < paper_config(case).dynamics.theta_min
 
 
@@ -305,7 +324,7 @@ def test_exact_verdict_agrees_with_simulation(geometry, theta_d, side):
     rig = PenalisedRig(geometry, config.dynamics, theta_d + offset, 0.0)
     rig.set_tensions(forces)
     theta_end, _ = rig.advance(min(6.0 / abs(rate), 120.0))
-    if result.exact_verdict == 'asymptotically_stable':
+    if result.exact_verdict is ExactVerdict.ASYMPTOTICALLY_STABLE:
         assert abs(theta_end - theta_d) < 0.1 * abs(offset)
     else:
         assert abs(theta_end - theta_d) > 10 * abs(offset)

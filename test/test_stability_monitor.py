@@ -5,7 +5,8 @@ import math
 from conftest import Inbox
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import commanded_tensions, internal_force
-from musculo_ros.core.monitor_rules import status_of_session, text
+from musculo_ros.core.monitor_rules import status_of_session
+from musculo_ros.core.vocabulary import text
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.stability_monitor import StabilityMonitor
 import pytest
@@ -141,4 +142,4 @@ def test_a_divergence_is_logged_with_where_the_link_rests(in_process, paper_conf
     assert feeder.spin_until_values(lambda v: v['state'] == 'diverged')
     (line,) = [line for line in capfd.readouterr().err.splitlines() if '-> diverged' in line]
     # Where it rests, said in words ('resting at elsewhere' was the bare value).
-    assert line.endswith(' rad, at a joint limit'), line
+    assert line.endswith(' rad, resting at a joint limit'), line

@@ -5,7 +5,7 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from musculo_ros.core.convergence import JointSample
-from musculo_ros.core.monitor_rules import Level
+from musculo_ros.core.vocabulary import Level
 from musculo_ros.nodes import topics
 import pytest
 from sensor_msgs.msg import JointState
@@ -149,14 +149,15 @@ def test_diagnostics_round_trip():
     found = topics.parse_statuses(array)
     assert found == [(1, 'converged; hm', values)]
     level, _, parsed = found[0]
-    assert type(level) is int
+    assert level is Level.WARN
     assert list(parsed) == list(values)  # in the order published
 
 
 @pytest.mark.parametrize('level', list(Level))
-def test_every_level_comes_back_as_its_int(level):
+def test_every_level_comes_back_as_itself(level):
     array = topics.diagnostics_message(Time(), level, 'm', {})
-    assert topics.parse_statuses(array) == [(int(level), 'm', {})]
+    assert topics.parse_statuses(array) == [(level, 'm', {})]
+    assert topics.parse_statuses(array)[0][0] is level
 
 
 def test_statuses_of_another_name_are_skipped():

@@ -14,10 +14,12 @@ python-can's ``Notifier`` would keep calling a dead bus instead.
 :class:`Backoff` spaces the attempts to open it again.
 """
 
+from collections.abc import Callable, Iterable, Mapping, Sequence
 import importlib
 import inspect
 import socket
 import threading
+from typing import Any, Protocol
 
 import can
 from can.interfaces.socketcand import SocketCanDaemonBus
@@ -33,14 +35,31 @@ REOPEN_FIRST = 0.1
 REOPEN_CEILING = 5.0
 
 
-def bus_options(text):
+class BusLike(Protocol):
+    """What is asked of a bus: python-can's ``BusABC``, or a test's stand-in for one."""
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Return the next frame, or None once ``timeout`` s passed without one."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send one frame; raise ``can.CanError`` when it cannot be sent."""
+
+    def shutdown(self) -> None:
+        """Close the bus."""
+
+
+# Options of a bus, as bus_options parses them: name -> int, float, bool or text.
+BusOptions = Mapping[str, Any]
+
+
+def bus_options(text: str) -> dict[str, Any]:
     """
     Parse ``can.options``: ``"name=value"`` pairs separated by commas.
 
     Integers, floats and true/false become numbers and booleans; the rest
     stays text. ``"port=43113,hop_limit=0"`` gives ``{'port': 43113, 'hop_limit': 0}``.
     """
-    options = {}
+    options: dict[str, Any] = {}
     for item in filter(None, (part.strip() for part in text.split(','))):
         name, equals, value = item.partition('=')
         name, value = name.strip(), value.strip()
@@ -50,7 +69,7 @@ def bus_options(text):
     return options
 
 
-def _option_value(text):
+def _option_value(text: str) -> bool | int | float | str:
     if text.lower() in ('true', 'false'):
         return text.lower() == 'true'
     for kind in (int, float):
@@ -65,7 +84,8 @@ def _option_value(text):
 _KERNEL_FILTERS = ('socketcan',)
 
 
-def receive_filters(interface, can_ids):
+def receive_filters(interface: str,
+                    can_ids: Iterable[int]) -> list[dict[str, Any]] | None:
     """
     Return the python-can receive filters for ``can_ids`` on ``interface``, or None.
 
@@ -74,23 +94,25 @@ def receive_filters(interface, can_ids):
     costs as much as the driver's own check of the id and drops error
     frames, so the driver takes every frame and sorts them itself.
     """
+    can_ids = tuple(can_ids)
     if interface not in _KERNEL_FILTERS or not can_ids:
         return None
     return [{'can_id': can_id, 'can_mask': 0x7FF, 'extended': False} for can_id in can_ids]
 
 
-def _arguments(channel, bitrate, options):
+def _arguments(channel: str, bitrate: int, options: BusOptions | None) -> dict[str, Any]:
     arguments = dict(options or {}, channel=channel)
     if bitrate:
         arguments['bitrate'] = bitrate
     return arguments
 
 
-def _options_text(options):
+def _options_text(options: BusOptions | None) -> str:
     return ','.join(f'{name}={value}' for name, value in (options or {}).items()) or 'none'
 
 
-def check_bus_settings(interface, channel, bitrate=0, options=None):
+def check_bus_settings(interface: str, channel: str, bitrate: int = 0,
+                       options: BusOptions | None = None) -> None:
     """
     Raise :class:`InvalidParameter` for bus settings that no retry can make work.
 
@@ -123,7 +145,8 @@ def check_bus_settings(interface, channel, bitrate=0, options=None):
                                               f'{" and ".join(missing)} (name=value)')
 
 
-def open_bus(interface, channel, bitrate=0, options=None, can_ids=()):
+def open_bus(interface: str, channel: str, bitrate: int = 0, options: BusOptions | None = None,
+             can_ids: Sequence[int] = ()) -> can.BusABC:
     """
     Open a python-can bus for ``can_ids`` (11-bit), filtered where the kernel does it.
 
@@ -158,7 +181,8 @@ class SocketcandBus(SocketCanDaemonBus):
     warning each time.
     """
 
-    def __init__(self, channel, host, port, connect_timeout=2.0, **kwargs):
+    def __init__(self, channel: str, host: str, port: int, connect_timeout: float = 2.0,
+                 **kwargs: Any) -> None:
         try:
             socket.create_connection((host, port), timeout=connect_timeout).close()
         except OSError as error:
@@ -167,18 +191,18 @@ class SocketcandBus(SocketCanDaemonBus):
         self._address = f'{host}:{port}'
         super().__init__(channel, host, port, **kwargs)
 
-    def _recv_internal(self, timeout):
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         message, filtered = super()._recv_internal(timeout)
         if message is None and self._stream_ended():
             raise can.CanOperationError(f'the socketcand server {self._address} closed '
                                         'the connection')
         return message, filtered
 
-    def _stream_ended(self):
+    def _stream_ended(self) -> bool:
         # python-can keeps its socket private: the name it mangles to.
-        connection = self._SocketCanDaemonBus__socket
+        connection = self._SocketCanDaemonBus__socket  # type: ignore[attr-defined]
         try:
-            return connection.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b''
+            return bool(connection.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b'')
         except BlockingIOError:
             return False  # open, nothing waiting: a quiet bus
         except OSError:
@@ -199,16 +223,17 @@ class BusReader:
     ``on_failure`` too, and ends reading.
     """
 
-    def __init__(self, bus, on_frames, on_failure, name='can-reader'):
+    def __init__(self, bus: BusLike, on_frames: Callable[[list[can.Message]], None],
+                 on_failure: Callable[[Exception], None], name: str = 'can-reader') -> None:
         self.bus = bus
         self._on_frames = on_frames
         self._on_failure = on_failure
         self._stopped = threading.Event()
-        self.failed = None
+        self.failed: Exception | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def _run(self):
+    def _run(self) -> None:
         while not self._stopped.is_set():
             try:
                 message = self.bus.recv(RECEIVE_TIMEOUT)
@@ -229,20 +254,21 @@ class BusReader:
                 self._fail(error)
                 return
 
-    def _fail(self, error):
+    def _fail(self, error: Exception) -> None:
         if self._stopped.is_set():
             return  # the bus was shut down under us on purpose
         self.failed = error
         self._on_failure(error)
 
-    def stop(self, timeout=2.0):
+    def stop(self, timeout: float = 2.0) -> None:
         """Stop reading and wait for the thread (not from the thread itself)."""
         self._stopped.set()
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout)
 
     @property
-    def alive(self):
+    def alive(self) -> bool:
+        """Return whether the reader thread still runs."""
         return self._thread.is_alive()
 
 

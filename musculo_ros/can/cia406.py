@@ -9,6 +9,7 @@ machine of the simulated encoder are the ``canopen`` library's
 (:mod:`musculo_ros.can.protocols`, :mod:`musculo_ros.can.sim_encoder`).
 """
 
+from collections.abc import Sequence
 import enum
 import struct
 
@@ -34,7 +35,7 @@ _POSITION = {False: struct.Struct('<I'), True: struct.Struct('<i')}
 class MalformedFrame(ValueError):
     """A frame that cannot be what its COB-ID says; names the field at fault."""
 
-    def __init__(self, field, reason):
+    def __init__(self, field: str, reason: str) -> None:
         self.field = field
         super().__init__(f'{field}: {reason}')
 
@@ -47,7 +48,7 @@ class NmtState(enum.IntEnum):
     OPERATIONAL = 0x05
     PRE_OPERATIONAL = 0x7F
 
-    def __str__(self):
+    def __str__(self) -> str:
         return self.name.lower().replace('_', '-')
 
 
@@ -61,23 +62,23 @@ class NmtCommand(enum.IntEnum):
     RESET_COMMUNICATION = 0x82
 
 
-def tpdo1_cob_id(node_id):
+def tpdo1_cob_id(node_id: int) -> int:
     return TPDO1_BASE + node_id
 
 
-def heartbeat_cob_id(node_id):
+def heartbeat_cob_id(node_id: int) -> int:
     return HEARTBEAT_BASE + node_id
 
 
-def sdo_tx_cob_id(node_id):
+def sdo_tx_cob_id(node_id: int) -> int:
     return SDO_TX_BASE + node_id
 
 
-def emcy_cob_id(node_id):
+def emcy_cob_id(node_id: int) -> int:
     return EMCY_BASE + node_id
 
 
-def decode_position(data, signed):
+def decode_position(data: bytes | bytearray | Sequence[int], signed: bool) -> int:
     """
     Return the position (counts) in the first four bytes of a TPDO1, little-endian.
 
@@ -91,7 +92,7 @@ def decode_position(data, signed):
     return _POSITION[signed].unpack_from(bytes(data))[0]
 
 
-def encode_position(counts, signed, length=4):
+def encode_position(counts: int, signed: bool, length: int = 4) -> bytes:
     """Return the TPDO1 payload for ``counts`` (the simulated encoder's side)."""
     limit = 2 ** 31 if signed else 2 ** 32
     low = -limit if signed else 0
@@ -100,7 +101,7 @@ def encode_position(counts, signed, length=4):
     return _POSITION[signed].pack(counts) + bytes(length - 4)
 
 
-def decode_heartbeat(data):
+def decode_heartbeat(data: bytes | bytearray | Sequence[int]) -> NmtState:
     """Return the :class:`NmtState` of a heartbeat or boot-up frame."""
     if len(data) != 1:
         raise MalformedFrame('dlc', f'a heartbeat has 1 byte, got {len(data)}')
@@ -111,6 +112,6 @@ def decode_heartbeat(data):
         raise MalformedFrame('state', f'0x{value:02X} is no NMT state') from None
 
 
-def nmt_command(command, node_id):
+def nmt_command(command: NmtCommand, node_id: int) -> tuple[int, bytes]:
     """Return the (COB-ID, payload) of an NMT command to ``node_id`` (0: all nodes)."""
     return NMT_COB_ID, bytes([int(command), node_id])

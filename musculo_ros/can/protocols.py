@@ -18,19 +18,24 @@ turns each received frame into an event (:class:`Position`,
 No ROS here: the node (:mod:`musculo_ros.nodes.encoder_driver`) wires it.
 """
 
+import abc
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 import logging
 import struct
 import threading
 import time
+from typing import Any, cast, ClassVar, TypeVar
 
 import can
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from musculo_ros.can import cia406
+from musculo_ros.can.bus import BusLike
 from musculo_ros.can.cia406 import MalformedFrame, NmtCommand, NmtState
-from musculo_ros.core.config import default_parameters, ENCODER_PARAMETERS
+from musculo_ros.core.config import default_parameters
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import ENCODER_PARAMETERS
 
 # Longest an SDO request waits for the encoder's answer (s), by default.
 SDO_TIMEOUT = default_parameters(ENCODER_PARAMETERS)['encoder.sdo_timeout']
@@ -56,7 +61,7 @@ _SEND_ERRORS = (can.CanError, OSError, RuntimeError)
 _UNANSWERED = ('No SDO response received', 'Transfer aborted by client with code 0x05040000')
 
 
-def _unanswered_at_debug(record):
+def _unanswered_at_debug(record: logging.LogRecord) -> bool:
     """Lower canopen's lines of an unanswered SDO request to debug (a logging filter)."""
     if record.getMessage() in _UNANSWERED:
         record.levelno, record.levelname = logging.DEBUG, 'DEBUG'
@@ -89,6 +94,10 @@ class Rebooted:
     state: NmtState
 
 
+# What a protocol makes of one frame (None: nothing the driver acts on).
+Event = Position | Emergency | Rebooted
+
+
 class StartFailed(Exception):
     """A step of the start sequence failed; the message says which and why."""
 
@@ -97,19 +106,20 @@ class BusFailed(StartFailed):
     """Nothing could be sent: the bus itself is failing."""
 
 
-PROTOCOLS = {}
+PROTOCOLS: dict[str, type['EncoderProtocol']] = {}
+_Protocol = TypeVar('_Protocol', bound=type['EncoderProtocol'])
 
 
-def register(name):
+def register(name: str) -> Callable[[_Protocol], _Protocol]:
     """Class decorator: make a protocol available as ``encoder.protocol: <name>``."""
-    def add(cls):
+    def add(cls: _Protocol) -> _Protocol:
         cls.name = name
         PROTOCOLS[name] = cls
         return cls
     return add
 
 
-def make_protocol(values):
+def make_protocol(values: Mapping[str, Any]) -> 'EncoderProtocol':
     """Build the protocol that ``values['encoder.protocol']`` names, from parameter values."""
     name = values['encoder.protocol']
     if name not in PROTOCOLS:
@@ -118,48 +128,72 @@ def make_protocol(values):
     return PROTOCOLS[name].from_parameters(values)
 
 
-class EncoderProtocol:
-    """The interface of a protocol; see the module's docstring."""
+class EncoderProtocol(abc.ABC):
+    """
+    What the driver asks of an encoder protocol; see the module's docstring.
 
-    name = None
+    As python-can's ``BusABC`` does for an interface, this base declares
+    all of it: a protocol must give what only it can know (its ids, its
+    decoding, its description, how it is built from parameters), or it
+    cannot be instantiated; the rest has defaults that a protocol with no
+    start sequence and no NMT states (DBC) keeps.
+    """
+
+    # Set by :func:`register`: the ``encoder.protocol`` value that picks it.
+    name: ClassVar[str]
+    # The wrap of the position field itself (counts), 0 for none: the angle is
+    # unwrapped across it when encoder.range_counts gives no other.
+    field_range: ClassVar[int] = 0
+    # What the encoder says of itself, for /diagnostics: the EMCY frames
+    # received, and the NMT state of its last heartbeat (None: it has none).
+    emergencies: int = 0
+    state: NmtState | None = None
+    bus: BusLike | None = None
 
     @staticmethod
-    def abandon():
+    def abandon() -> bool:
         """Return whether to give up waiting on the encoder (the node is stopping)."""
         return False
 
-    # The wrap of the position field itself (counts), 0 for none: the angle is
-    # unwrapped across it when encoder.range_counts gives no other.
-    field_range = 0
+    @classmethod
+    @abc.abstractmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> 'EncoderProtocol':
+        """Build the protocol from parameter values (``encoder.*``)."""
 
-    def can_ids(self):
+    @abc.abstractmethod
+    def can_ids(self) -> tuple[int, ...]:
         """Return the 11-bit CAN ids the driver must receive."""
-        raise NotImplementedError
 
-    def attach(self, bus):
+    @abc.abstractmethod
+    def handle(self, can_id: int, data: bytes | bytearray, timestamp: float) -> Event | None:
+        """Return the event of one received frame, or None; raise MalformedFrame."""
+
+    @abc.abstractmethod
+    def describe(self) -> str:
+        """Return what the encoder is, for the log (``CiA 406 encoder, node 1``)."""
+
+    def attach(self, bus: BusLike) -> None:
         """Use ``bus`` (a python-can bus) for what this protocol sends."""
         self.bus = bus
 
-    def detach(self):
+    def detach(self) -> None:
+        """Stop using the bus (it is being closed)."""
         self.bus = None
 
-    def handle(self, can_id, data, timestamp):
-        """Return the event of one received frame, or None; raise MalformedFrame."""
-        raise NotImplementedError
+    def check(self) -> str | None:
+        """Ask the encoder what it is; return a line to log, None for nothing asked."""
+        return None
 
-    def start(self):
+    def start(self) -> list[tuple[bool, str]]:
         """Run the start sequence; return ``(ok, line)`` of each step; raise StartFailed."""
         return []
 
-    def wants_start(self):
+    def wants_start(self) -> bool:
         """Return whether the encoder needs its start sequence again (it rebooted)."""
         return False
 
-    def defer_start(self):
+    def defer_start(self) -> None:
         """Start later, once the encoder is heard."""
-
-    def describe(self):
-        raise NotImplementedError
 
 
 @register('cia406')
@@ -168,8 +202,10 @@ class Cia406Protocol(EncoderProtocol):
 
     field_range = 2 ** 32  # U32 or I32: a negative position sent as U32 wraps here
 
-    def __init__(self, node_id=1, signed=False, nmt_start=True, cyclic_period_ms=0,
-                 heartbeat_ms=0, sdo_timeout=SDO_TIMEOUT, clock=time.monotonic):
+    def __init__(self, node_id: int = 1, signed: bool = False, nmt_start: bool = True,
+                 cyclic_period_ms: int = 0, heartbeat_ms: int = 0,
+                 sdo_timeout: float = SDO_TIMEOUT,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if not 1 <= node_id <= 127:
             raise InvalidParameter('encoder.node_id', f'must lie in [1, 127], got {node_id}')
         for name, value in (('encoder.cyclic_period_ms', cyclic_period_ms),
@@ -186,8 +222,8 @@ class Cia406Protocol(EncoderProtocol):
         self.bus = None
         self.state = None  # NmtState of the last heartbeat
         self.emergencies = 0
-        self._network = None
-        self._node = None
+        self._network: Any = None  # canopen.Network over the attached bus
+        self._node: Any = None  # canopen.RemoteNode: the encoder
         # The reader thread (handle) and the executor's (start) share these.
         self._lock = threading.Lock()
         self._restart = False
@@ -198,22 +234,22 @@ class Cia406Protocol(EncoderProtocol):
         self._emcy = cia406.emcy_cob_id(node_id)
 
     @classmethod
-    def from_parameters(cls, values):
+    def from_parameters(cls, values: Mapping[str, Any]) -> 'Cia406Protocol':
         return cls(values['encoder.node_id'], values['encoder.signed'],
                    values['encoder.nmt_start'], values['encoder.cyclic_period_ms'],
                    values['encoder.heartbeat_ms'], values['encoder.sdo_timeout'])
 
-    def describe(self):
+    def describe(self) -> str:
         return f'CiA 406 encoder, node {self.node_id}'
 
-    def can_ids(self):
+    def can_ids(self) -> tuple[int, ...]:
         return (self._tpdo1, self._heartbeat, cia406.sdo_tx_cob_id(self.node_id), self._emcy)
 
-    def attach(self, bus):
+    def attach(self, bus: BusLike) -> None:
         self.bus = bus
         # canopen's Network over our bus, without its own notifier: the driver
         # reads the bus and feeds it every frame that is not a position.
-        network = canopen.Network(bus)
+        network = canopen.Network(bus)  # type: ignore[arg-type]  # it sends and is fed, no more
         node = canopen.RemoteNode(self.node_id, canopen.ObjectDictionary())
         node.sdo.MAX_RETRIES = SDO_TRIES  # canopen counts the first request among its tries
         # canopen waits sdo_timeout in one piece; in pieces, a stop ends the wait.
@@ -222,9 +258,9 @@ class Cia406Protocol(EncoderProtocol):
         network.add_node(node)
         self._network, self._node = network, node
 
-    def _waiting_reader(self, read_response):
+    def _waiting_reader(self, read_response: Callable[[], bytes]) -> Callable[[], bytes]:
         """Return canopen's ``read_response`` waiting up to sdo_timeout, or until abandon()."""
-        def read():
+        def read() -> bytes:
             deadline = time.monotonic() + self.sdo_timeout
             while True:
                 try:
@@ -234,10 +270,10 @@ class Cia406Protocol(EncoderProtocol):
                         raise
         return read
 
-    def detach(self):
+    def detach(self) -> None:
         self.bus = self._network = self._node = None
 
-    def handle(self, can_id, data, timestamp):
+    def handle(self, can_id: int, data: bytes | bytearray, timestamp: float) -> Event | None:
         if can_id == self._tpdo1:
             return Position(cia406.decode_position(data, self.signed))
         if can_id == self._heartbeat:
@@ -249,7 +285,7 @@ class Cia406Protocol(EncoderProtocol):
             network.notify(can_id, bytes(data), timestamp)  # SDO answers
         return None
 
-    def _on_heartbeat(self, state):
+    def _on_heartbeat(self, state: NmtState) -> Rebooted | None:
         with self._lock:
             previous, self.state = self.state, state
             settled = self._clock() - self._started_at > _START_GRACE
@@ -268,25 +304,25 @@ class Cia406Protocol(EncoderProtocol):
                 self._restart = True
             return None
 
-    def _on_emergency(self, data):
+    def _on_emergency(self, data: bytes | bytearray) -> Emergency:
         if len(data) != 8:
             raise MalformedFrame('dlc', f'an EMCY frame has 8 bytes, got {len(data)}')
         self.emergencies += 1
         code, register = struct.unpack_from('<HB', bytes(data))
         return Emergency(code, register, bytes(data[3:8]))
 
-    def wants_start(self):
+    def wants_start(self) -> bool:
         """Return whether to run the start sequence now (at most once a second)."""
         with self._lock:
             return self._restart and self._clock() - self._started_at >= _RETRY
 
-    def defer_start(self):
+    def defer_start(self) -> None:
         """Start once the encoder is heard (it did not answer at start-up)."""
         with self._lock:
             self._started = False
             self._restart = False
 
-    def check(self):
+    def check(self) -> str:
         """Read the device type (0x1000); return a line saying what answered."""
         try:
             raw = self._node.sdo.upload(*cia406.DEVICE_TYPE)
@@ -304,7 +340,7 @@ class Cia406Protocol(EncoderProtocol):
             f' (profile {profile}, not {cia406.ENCODER_PROFILE}: is this the encoder?)'
         return f'node {self.node_id}: device type 0x{device_type:08X}{note}'
 
-    def start(self):
+    def start(self) -> list[tuple[bool, str]]:
         """
         Write the heartbeat time and cyclic timer, then NMT start, as configured.
 
@@ -316,7 +352,7 @@ class Cia406Protocol(EncoderProtocol):
         with self._lock:
             self._restart = False
             self._started_at = self._clock()
-        report = []
+        report: list[tuple[bool, str]] = []
         writes = ((cia406.PRODUCER_HEARTBEAT_TIME, self.heartbeat_ms, 'heartbeat time 0x1017'),
                   (cia406.CYCLIC_TIMER, self.cyclic_period_ms, 'cyclic timer 0x6200'))
         try:
@@ -332,7 +368,7 @@ class Cia406Protocol(EncoderProtocol):
             self._started = True
         return report
 
-    def _write(self, index, subindex, value, name):
+    def _write(self, index: int, subindex: int, value: int, name: str) -> tuple[bool, str]:
         try:
             self._node.sdo.download(index, subindex, struct.pack('<H', value))
         except SdoAbortedError as error:
@@ -347,12 +383,14 @@ class Cia406Protocol(EncoderProtocol):
 class DbcProtocol(EncoderProtocol):
     """One signal of one DBC message, decoded by cantools."""
 
-    def __init__(self, path, message, signal):
+    def __init__(self, path: str, message: str, signal: str) -> None:
         import cantools  # only this protocol needs it
         if not path:
             raise InvalidParameter('encoder.dbc_file', 'the dbc protocol needs a DBC file')
         try:
-            database = cantools.database.load_file(path, database_format='dbc')
+            # A DBC file gives a CAN database (the other kind is CDD's diagnostics).
+            database = cast(cantools.database.can.Database,
+                            cantools.database.load_file(path, database_format='dbc'))
         except OSError as error:
             raise InvalidParameter('encoder.dbc_file', f'cannot read {path}: '
                                                        f'{error.strerror}') from None
@@ -376,25 +414,28 @@ class DbcProtocol(EncoderProtocol):
         self.bus = None
 
     @classmethod
-    def from_parameters(cls, values):
+    def from_parameters(cls, values: Mapping[str, Any]) -> 'DbcProtocol':
         return cls(values['encoder.dbc_file'], values['encoder.dbc_message'],
                    values['encoder.dbc_signal'])
 
     @property
-    def frame_id(self):
-        return self._message.frame_id
+    def frame_id(self) -> int:
+        """Return the message's 11-bit CAN id."""
+        return int(self._message.frame_id)
 
-    def describe(self):
+    def describe(self) -> str:
         return f'DBC message {self._message.name} (0x{self.frame_id:03X}), signal {self.signal}'
 
-    def can_ids(self):
+    def can_ids(self) -> tuple[int, ...]:
         return (self.frame_id,)
 
-    def handle(self, can_id, data, timestamp):
+    def handle(self, can_id: int, data: bytes | bytearray, timestamp: float) -> Event | None:
         if can_id != self.frame_id:
             return None
         if len(data) != self._message.length:
             raise MalformedFrame('dlc', f'{self._message.name} has {self._message.length} bytes, '
                                         f'got {len(data)}')
-        decoded = self._message.decode(bytes(data), decode_choices=False)
+        # One frame of a plain message, choices off: signal name -> number.
+        decoded = cast(Mapping[str, float],
+                       self._message.decode(bytes(data), decode_choices=False))
         return Position(decoded[self.signal])

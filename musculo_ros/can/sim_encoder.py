@@ -10,12 +10,20 @@ and once operational it sends TPDO1, the angle quantised to counts.
 No ROS here.
 """
 
+from __future__ import annotations
+
 import math
+from typing import cast, TYPE_CHECKING
 
 import canopen
 from canopen.objectdictionary import datatypes, ODVariable
+from canopen.sdo import SdoVariable
 from musculo_ros.can import cia406
 from musculo_ros.can.cia406 import NmtCommand, NmtState
+
+if TYPE_CHECKING:
+    import can
+    from musculo_ros.core.encoder import EncoderScaling
 
 # Slack (s) on the cyclic timer's grid against rounding of the caller's times.
 _SLACK = 1e-9
@@ -23,7 +31,8 @@ _SLACK = 1e-9
 DEVICE_TYPE = 0x00020196
 
 
-def _variable(name, index, data_type, default, writable=True):
+def _variable(name: str, index: int, data_type: int, default: int,
+              writable: bool = True) -> ODVariable:
     variable = ODVariable(name, index, 0)
     variable.data_type = data_type
     variable.access_type = 'rw' if writable else 'ro'
@@ -31,7 +40,7 @@ def _variable(name, index, data_type, default, writable=True):
     return variable
 
 
-def object_dictionary(heartbeat_ms, cyclic_period_ms):
+def object_dictionary(heartbeat_ms: int, cyclic_period_ms: int) -> canopen.ObjectDictionary:
     """Return the simulated encoder's object dictionary."""
     dictionary = canopen.ObjectDictionary()
     dictionary.add_object(_variable('Device type', cia406.DEVICE_TYPE[0], datatypes.UNSIGNED32,
@@ -45,7 +54,7 @@ def object_dictionary(heartbeat_ms, cyclic_period_ms):
     return dictionary
 
 
-def counts_of(theta, scaling, signed):
+def counts_of(theta: float, scaling: EncoderScaling, signed: bool) -> int:
     """
     Return the counter value an encoder of ``scaling`` shows at ``theta`` (rad).
 
@@ -72,14 +81,15 @@ class SimulatedEncoder:
     period (0x6200, in the caller's time: simulated seconds on sim_rig).
     """
 
-    def __init__(self, bus, node_id, scaling, signed=False, heartbeat_ms=100,
-                 cyclic_period_ms=0):
+    def __init__(self, bus: can.BusABC, node_id: int, scaling: EncoderScaling,
+                 signed: bool = False, heartbeat_ms: int = 100,
+                 cyclic_period_ms: int = 0) -> None:
         self.node_id = node_id
         self.scaling = scaling
         self.signed = signed
         self.frames_sent = 0
         self._next_due = -math.inf  # caller's time of the next TPDO1 under the cyclic timer
-        self._grid_start = None
+        self._grid_start: float | None = None
         self._network = canopen.Network(bus)
         self._node = canopen.LocalNode(node_id, object_dictionary(heartbeat_ms,
                                                                   cyclic_period_ms))
@@ -89,7 +99,7 @@ class SimulatedEncoder:
         self._tpdo1 = cia406.tpdo1_cob_id(node_id)
 
     @property
-    def state(self):
+    def state(self) -> NmtState | None:
         """Return the NMT state, None for one outside CiA 406's (sleep, standby)."""
         try:
             return NmtState(self._node.nmt._state)
@@ -97,28 +107,29 @@ class SimulatedEncoder:
             return None
 
     @property
-    def cyclic_period(self):
+    def cyclic_period(self) -> float:
         """Return the cyclic timer (s), 0 when the master set none."""
-        return self._node.sdo[cia406.CYCLIC_TIMER[0]].raw / 1000.0
+        timer = cast(SdoVariable, self._node.sdo[cia406.CYCLIC_TIMER[0]])
+        return cast(int, timer.raw) / 1000.0
 
-    def start(self):
+    def start(self) -> None:
         """Connect to the bus and boot: the boot-up frame, then pre-operational."""
         self._network.connect()
         self.reboot()
 
-    def reboot(self):
+    def reboot(self) -> None:
         """Boot again (power cycled): boot-up frame, pre-operational, no TPDO until started."""
         nmt = self._node.nmt
         nmt.stop_heartbeat()
         nmt.send_command(int(NmtCommand.RESET_NODE))  # state 0: sends the boot-up frame
         nmt.send_command(int(NmtCommand.ENTER_PRE_OPERATIONAL))  # and the heartbeat starts
 
-    def _on_nmt(self, can_id, data, timestamp):
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) == 2 and data[1] in (0, self.node_id) and data[0] in (
                 NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             self.reboot()
 
-    def publish(self, t, theta):
+    def publish(self, t: float, theta: float) -> bool:
         """
         Send TPDO1 for the angle ``theta`` (rad) at time ``t`` (s), if it is due.
 
@@ -131,7 +142,7 @@ class SimulatedEncoder:
             return False
         period = self.cyclic_period
         counts = counts_of(theta, self.scaling, self.signed)
-        self._node.sdo[cia406.POSITION_VALUE[0]].raw = counts % 2 ** 32
+        cast(SdoVariable, self._node.sdo[cia406.POSITION_VALUE[0]]).raw = counts % 2 ** 32
         self._network.send_message(self._tpdo1, cia406.encode_position(counts, self.signed))
         if period > 0.0:
             if self._grid_start is None:
@@ -142,7 +153,7 @@ class SimulatedEncoder:
         self.frames_sent += 1
         return True
 
-    def stop(self):
+    def stop(self) -> None:
         """Stop the heartbeat and leave the bus (shutting it down)."""
         self._node.nmt.stop_heartbeat()
         self._network.disconnect()

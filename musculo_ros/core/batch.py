@@ -23,14 +23,16 @@ used here (tested against a reference that restarts at every crossing).
 A large batch (:data:`COMPILED_FROM` trajectories or more) runs instead
 on :attr:`Engine.COMPILED`: the same method, step control and order of
 operations, compiled by numba, one trajectory after another on every
-core (``prange``), each step calling the simulator's
-:func:`musculo_ros.core.dynamics.peq_derivative` compiled (the model's
-``acceleration`` for one state, written with :mod:`math`). It is faster
-on a large batch (the figures are in the performance page, from
-``bench/results.json``), after a compilation of some seconds in each
-process: not worth it for a small batch, and never paid by a node
-(nothing imports numba until a large batch asks for it). Without numba
-every batch runs on NumPy.
+core (a thread each, without the GIL), each step calling :func:`peq_reduced`: the
+simulator's :func:`musculo_ros.core.dynamics.peq_derivative` (the
+model's ``acceleration`` for one state, written with :mod:`math`) on one
+sine and one cosine instead of eight. It is faster on a large batch (the
+figures are in the performance page, from ``bench/results.json``). The
+compilation takes a second or two; numba caches it (``cache=True``, keyed
+on the CPU it was compiled for), so that only the first process on a
+machine pays it. Not worth it for a small batch, and never paid by a
+node (nothing imports numba until a large batch asks for it). Without
+numba every batch runs on NumPy.
 
 What the two engines share is the method, not the bits: NumPy may take
 its sine and cosine from a SIMD library (SVML on AVX-512, a few ULP from
@@ -42,13 +44,27 @@ contact) and their end states by no more than their errors against a
 reference; a test checks both bounds, and none asks the two for the same bits.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 import enum
 import math
 import time
+import types
+from typing import Any, TYPE_CHECKING
 
-from musculo_ros.core.dynamics import acceleration, peq_derivative, ScalarModel
+from musculo_ros.core.dynamics import acceleration, ScalarModel, State
+from musculo_ros.core.model import FloatArray, RigGeometry
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from musculo_ros.core.config import Dynamics
+
+# Step counts per trajectory.
+CountArray = npt.NDArray[np.int64]
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2).
 _C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
@@ -81,7 +97,7 @@ class BatchResult:
     rejected: np.ndarray  # rejected steps per trajectory
 
     @property
-    def evaluations(self):
+    def evaluations(self) -> CountArray:
         """Right-hand-side evaluations per trajectory (six a step tried, FSAL, plus one)."""
         return 6 * (self.steps + self.rejected) + 1
 
@@ -93,13 +109,19 @@ class Engine(enum.Enum):
     COMPILED = 'compiled'  # numba, one trajectory at a time on every core
 
 
+# The longest step (s) by default. A bound, not what sets the steps: the error control
+# does, and at rest the explicit method's stability holds them to some 0.1 s in the
+# paper's cases. A bound of 0.05 s once set the steps at rest and cost half the
+# evaluations of a basin map.
+MAX_STEP = 1.0
+
 # Trajectories from which a batch runs compiled by default: where the compilation
 # (seconds, once a process) costs less than the compiled engine saves on the batch;
 # bench/bench_batch.py measures both.
 COMPILED_FROM = 10000
 
 
-def default_engine(count):
+def default_engine(count: int) -> Engine:
     """Return the engine for a batch of ``count`` trajectories (NumPy without numba)."""
     if count < COMPILED_FROM:
         return Engine.NUMPY
@@ -110,9 +132,11 @@ def default_engine(count):
     return Engine.COMPILED
 
 
-def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-9,
-                   atol=1e-11, first_step=1e-4, max_step=0.05, max_steps=10 ** 6,
-                   engine=None):
+def integrate_many(geometry: RigGeometry, dynamics: Dynamics, tensions: npt.ArrayLike,
+                   theta0: npt.ArrayLike, omega0: npt.ArrayLike, t_end: float,
+                   rtol: float = 1e-9, atol: float = 1e-11, first_step: float = 1e-4,
+                   max_step: float = MAX_STEP, max_steps: int = 10 ** 6,
+                   engine: Engine | None = None) -> BatchResult:
     """
     Integrate eq:peq from every (theta0[i], omega0[i]) to ``t_end`` under ``tensions``.
 
@@ -130,17 +154,31 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
         return _integrate_compiled(theta, omega, float(t_end), constants, float(rtol),
                                    float(atol), float(first_step), float(max_step),
                                    int(max_steps))
+
+    def rhs(th: FloatArray, om: FloatArray, members: CountArray) -> tuple[FloatArray, FloatArray]:
+        return om, acceleration(geometry, dynamics, tensions, th, om)
+
+    return _dopri5(rhs, theta, omega, float(t_end), rtol, atol, first_step, max_step, max_steps)
+
+
+# eq:peq's right-hand side for the trajectories ``members`` (indices into the batch),
+# at their states (theta, omega): the members may be different rigs (integrate_rigs).
+MemberDerivative = Callable[[FloatArray, FloatArray, CountArray], tuple[FloatArray, FloatArray]]
+
+
+def _dopri5(rhs: MemberDerivative, theta: FloatArray, omega: FloatArray, t_end: float,
+            rtol: float, atol: float, first_step: float, max_step: float,
+            max_steps: int) -> BatchResult:
+    """Run the NumPy engine: Dormand-Prince 5(4) across the batch, each member its own step."""
+    count = theta.size
     t = np.zeros(count)
     h = np.full(count, float(first_step))
     previous_error = np.ones(count)
     steps = np.zeros(count, dtype=np.int64)
     rejected = np.zeros(count, dtype=np.int64)
 
-    def rhs(th, om):
-        return om, acceleration(geometry, dynamics, tensions, th, om)
-
     # FSAL: the derivative at the start of each trajectory's next step.
-    k_theta, k_omega = rhs(theta, omega)
+    k_theta, k_omega = rhs(theta, omega, np.arange(count))
     active = np.flatnonzero(t < t_end)
     while active.size:
         if int(steps[active].max(initial=0) + rejected[active].max(initial=0)) > max_steps:
@@ -153,12 +191,12 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
             row = _A[stage]
             st = th + step * sum(a * k for a, k in zip(row, kt))
             so = om + step * sum(a * k for a, k in zip(row, ko))
-            dt, do = rhs(st, so)
+            dt, do = rhs(st, so, active)
             kt.append(dt)
             ko.append(do)
         new_th = th + step * sum(b * k for b, k in zip(_B, kt))
         new_om = om + step * sum(b * k for b, k in zip(_B, ko))
-        last_t, last_o = rhs(new_th, new_om)
+        last_t, last_o = rhs(new_th, new_om, active)
         kt.append(last_t)
         ko.append(last_o)
         err_t = step * sum(e * k for e, k in zip(_E, kt))
@@ -187,6 +225,49 @@ def integrate_many(geometry, dynamics, tensions, theta0, omega0, t_end, rtol=1e-
     return BatchResult(theta, omega, steps, rejected)
 
 
+def integrate_rigs(geometries: Sequence[RigGeometry], dynamics: Sequence[Dynamics],
+                   tensions: npt.ArrayLike, theta0: npt.ArrayLike, omega0: npt.ArrayLike,
+                   t_end: float, rtol: float = 1e-9, atol: float = 1e-11,
+                   first_step: float = 1e-4, max_step: float = 0.05,
+                   max_steps: int = 10 ** 6) -> BatchResult:
+    """
+    Integrate M different rigs at once: rig i from (theta0[i], omega0[i]) under tensions[i].
+
+    ``geometries[i]``, ``dynamics[i]`` and ``tensions[i]`` (N, shape (M, 2))
+    are rig i's; the NumPy engine of :func:`integrate_many`, with the
+    same method and step control, each member its own rig (a Monte Carlo
+    over uncertain rigs: design_sweep's robustness). The right-hand side
+    is the model's own ``acceleration`` evaluated on the members' stacked
+    constants, so that eq:peq has one definition here too.
+    """
+    # Needed at run time here (the module imports it only for its hints).
+    from musculo_ros.core.config import Dynamics as RigDynamics
+    count = len(geometries)
+    tensions = np.asarray(tensions, dtype=float).reshape(count, 2)
+    if len(dynamics) != count:
+        raise ValueError(f'{count} geometries but {len(dynamics)} dynamics')
+    theta = np.array(np.broadcast_to(np.asarray(theta0, dtype=float), (count,)))
+    omega = np.array(np.broadcast_to(np.asarray(omega0, dtype=float), (count,)))
+    # fdef's constants (A, B, alpha), (M, 4) each, of the validated geometries.
+    constants = tuple(np.stack([g._fdef_constants[k] for g in geometries]) for k in range(3))
+    # Arrays where Dynamics holds floats: the model's functions broadcast them.
+    stacked: dict[str, Any] = {
+        name: np.array([getattr(d, name) for d in dynamics], dtype=float)
+        for name in ('inertia', 'viscosity', 'theta_min', 'theta_max', 'penalty_epsilon')}
+
+    def rhs(th: FloatArray, om: FloatArray, members: CountArray) -> tuple[FloatArray, FloatArray]:
+        # A RigGeometry holding the members' constants, one row each: its model
+        # functions broadcast a row per angle. Built without __post_init__, since
+        # every row comes from a geometry that passed it.
+        rows = object.__new__(RigGeometry)
+        object.__setattr__(rows, '_fdef_constants', tuple(c[members] for c in constants))
+        members_dynamics = RigDynamics(**{name: value[members]
+                                          for name, value in stacked.items()})
+        return om, acceleration(rows, members_dynamics, tensions[members], th, om)
+
+    return _dopri5(rhs, theta, omega, float(t_end), rtol, atol, first_step, max_step, max_steps)
+
+
 # A batch run in chunks (integrate_in_chunks) returns to Python between chunks at
 # about this interval (s): a signal is then handled, and progress shown, within it.
 CHUNK_SECONDS = 0.25
@@ -195,13 +276,17 @@ CHUNK_SECONDS = 0.25
 CHUNK_MIN, CHUNK_MAX = 64, 16384
 
 
-def integrate_in_chunks(geometry, dynamics, tensions, theta0, omega0, t_end, progress=None,
-                        chunk=None, engine=None, **options):
+def integrate_in_chunks(geometry: RigGeometry, dynamics: Dynamics, tensions: npt.ArrayLike,
+                        theta0: npt.ArrayLike, omega0: npt.ArrayLike, t_end: float,
+                        progress: Callable[[int], object] | None = None,
+                        chunk: int | None = None, engine: Engine | None = None,
+                        **options: Any) -> BatchResult:
     """
     Integrate the batch as :func:`integrate_many` does, in chunks, back in Python between.
 
-    The compiled engine holds the interpreter for all of one call, so that
-    a signal waits for its end; in chunks of about :data:`CHUNK_SECONDS`
+    One call of the compiled engine runs to its end unless a signal handler
+    raises (a handler that only notes the signal waits for it); in chunks
+    of about :data:`CHUNK_SECONDS`
     (sized from the time the last one took) a tool stops at once and can
     show progress. ``progress(done)`` is called after each chunk with the
     trajectories done so far. ``chunk`` fixes the chunk size instead. The
@@ -213,7 +298,7 @@ def integrate_in_chunks(geometry, dynamics, tensions, theta0, omega0, t_end, pro
     omega = np.broadcast_to(np.asarray(omega0, dtype=float), theta.shape).copy()
     count = theta.size
     engine = engine or default_engine(count)
-    parts = []
+    parts: list[BatchResult] = []
     size = chunk or CHUNK_MIN
     start = 0
     while start < count:
@@ -238,9 +323,13 @@ def integrate_in_chunks(geometry, dynamics, tensions, theta0, omega0, t_end, pro
 
 # --- the compiled engine -------------------------------------------------------------
 # Written out stage by stage, each sum in the order of the NumPy engine's, so that the
-# two differ only by rounding (see the module docstring); compiled on first use (see
-# _compiled). No cache=True: numba compiles in each process for the CPU it runs on
-# (or NUMBA_CPU_NAME), so no cache can hand one CPU's machine code to another.
+# two differ only by rounding (see the module docstring); compiled on first use in a
+# process (see _compiled), or loaded from numba's cache (cache=True). That cache is
+# safe to share: numba keys each entry on the CPU it was compiled for (name and
+# features, or NUMBA_CPU_NAME), on the function's bytecode, and on the modification
+# time and size of this file. Its one blind spot is a change in another file, which
+# it does not see: so everything the compiled engine runs (the right-hand side, the
+# tableau, the step control) lives in this file.
 
 _A21, = _A[1]
 _A31, _A32 = _A[2]
@@ -251,9 +340,58 @@ _B1, _, _B3, _B4, _B5, _B6 = _B
 _E1, _, _E3, _E4, _E5, _E6, _E7 = _E
 
 
-def _one_trajectory(rhs, theta, omega, t_end, constants, rtol, atol, first_step, max_step,
-                    max_steps):
+def reduced_constants(constants: tuple[float, ...]) -> tuple[float, ...]:
+    """
+    Return the constants of :func:`peq_reduced` from those of ``peq_derivative``.
+
+    ``constants`` is :meth:`ScalarModel.constants`. With s = sin(theta/2)
+    and c = cos(theta/2), sin(theta/2 + alpha) = s cos(alpha) + c sin(alpha)
+    and cos(theta/2 + alpha) = c cos(alpha) - s sin(alpha): each term of
+    eq:peq's potential slope, A cos(.) / (2 sqrt(B + 2 A sin(.))) times its
+    tension, becomes (u c - v s) / sqrt(w + x s + y c), with the geometry,
+    the tensions and the division by the inertia folded into u, v, w, x, y.
+    """
+    (*fdef, f1, f2, mu, inertia, eps, theta_min, theta_max) = constants
+    big_a, big_b, alpha = fdef[0:4], fdef[4:8], fdef[8:12]
+    reduced: list[float] = []
+    for big_a_i, big_b_i, alpha_i, tension in zip(big_a, big_b, alpha, (f1, f1, f2, f2)):
+        cos_alpha, sin_alpha = math.cos(alpha_i), math.sin(alpha_i)
+        reduced += [-tension * big_a_i * cos_alpha / inertia,
+                    -tension * big_a_i * sin_alpha / inertia,
+                    4.0 * big_b_i, 8.0 * big_a_i * cos_alpha, 8.0 * big_a_i * sin_alpha]
+    return tuple(reduced) + (-mu / inertia, -1.0 / (eps * inertia), theta_min, theta_max)
+
+
+def peq_reduced(theta: float, omega: float, constants: tuple[float, ...]) -> State:
+    """
+    Return ``(theta', theta'')`` of eq:peq, as ``peq_derivative`` does, on one sine and cosine.
+
+    ``peq_derivative`` takes a sine and a cosine of theta/2 + alpha for each
+    of the four segments (eight); this one takes those of theta/2 alone and
+    the rest from the angle-sum identities, the geometry's angles folded into
+    ``constants`` (:func:`reduced_constants`). The same function, rounded
+    otherwise (a test bounds the difference); the compiled engine's
+    right-hand side, where it cuts the cost of an evaluation to about a third.
+    """
+    (u0, v0, w0, x0, y0, u1, v1, w1, x1, y1, u2, v2, w2, x2, y2, u3, v3, w3, x3, y3,
+     viscous, stiffness, theta_min, theta_max) = constants
+    s = math.sin(0.5 * theta)
+    c = math.cos(0.5 * theta)
+    slope = ((u0 * c - v0 * s) / math.sqrt(w0 + x0 * s + y0 * c)
+             + (u1 * c - v1 * s) / math.sqrt(w1 + x1 * s + y1 * c)
+             + (u2 * c - v2 * s) / math.sqrt(w2 + x2 * s + y2 * c)
+             + (u3 * c - v3 * s) / math.sqrt(w3 + x3 * s + y3 * c))
+    over = theta - theta_max
+    under = theta_min - theta
+    penalty = (over if over > 0.0 else 0.0) - (under if under > 0.0 else 0.0)
+    return omega, viscous * omega + slope + stiffness * penalty
+
+
+def _one_trajectory(theta: float, omega: float, t_end: float, constants: tuple[float, ...],
+                    rtol: float, atol: float, first_step: float, max_step: float,
+                    max_steps: int) -> tuple[float, float, int, int, bool]:
     """Integrate one trajectory as integrate_many does; return (theta, omega, steps, rejected)."""
+    rhs = peq_reduced
     t = 0.0
     h = first_step
     previous_error = 1.0
@@ -299,42 +437,93 @@ def _one_trajectory(rhs, theta, omega, t_end, constants, rtol, atol, first_step,
     return theta, omega, steps, rejected, True
 
 
-_COMPILED = {}
+def _run_batch(theta0: FloatArray, omega0: FloatArray, t_end: float,
+               constants: tuple[float, ...], rtol: float, atol: float, first_step: float,
+               max_step: float, max_steps: int
+               ) -> tuple[FloatArray, FloatArray, CountArray, CountArray,
+                          npt.NDArray[np.bool_]]:
+    """Integrate every trajectory of a chunk, one after another (see _integrate_compiled)."""
+    count = theta0.size
+    theta, omega = np.empty(count), np.empty(count)
+    steps, rejected = np.empty(count, np.int64), np.empty(count, np.int64)
+    finished = np.empty(count, np.bool_)
+    for i in range(count):
+        theta[i], omega[i], steps[i], rejected[i], finished[i] = _one_trajectory(
+            theta0[i], omega0[i], t_end, constants, rtol, atol, first_step, max_step,
+            max_steps)
+    return theta, omega, steps, rejected, finished
 
 
-def _compiled():
-    """Return the compiled batch function, compiling it on the first call in this process."""
+_COMPILED: dict[str, Any] = {}
+
+
+def _compiled() -> tuple[Callable[..., Any], int]:
+    """Return the compiled chunk function and the threads to run it on (compiled once)."""
     if not _COMPILED:
         import numba
-        rhs = numba.njit(peq_derivative)
-        one = numba.njit(_one_trajectory)
-        prange = numba.prange
+        # Each function is compiled from a copy that sees the compiled versions of the
+        # ones it calls under their own names; the module's own names stay the Python
+        # functions. numba finds a copy's cache by its code's file, name and line, as it
+        # would the original's.
+        namespace = dict(globals())
 
-        @numba.njit(parallel=True)
-        def run(theta0, omega0, t_end, constants, rtol, atol, first_step, max_step,
-                max_steps):
-            count = theta0.size
-            theta, omega = np.empty(count), np.empty(count)
-            steps, rejected = np.empty(count, np.int64), np.empty(count, np.int64)
-            finished = np.empty(count, np.bool_)
-            for i in prange(count):
-                theta[i], omega[i], steps[i], rejected[i], finished[i] = one(
-                    rhs, theta0[i], omega0[i], t_end, constants, rtol, atol, first_step,
-                    max_step, max_steps)
-            return theta, omega, steps, rejected, finished
-        _COMPILED['run'] = run
-        _COMPILED['chunks'] = numba.parallel_chunksize
-    return _COMPILED['run'], _COMPILED['chunks']
+        def compile_in_namespace(function: Callable[..., Any]) -> Any:
+            copy = types.FunctionType(function.__code__, namespace, function.__name__,
+                                      function.__defaults__)
+            copy.__qualname__ = function.__qualname__
+            # nogil: the threads of _integrate_compiled run it at once.
+            compiled = numba.njit(cache=True, nogil=True)(copy)
+            namespace[function.__name__] = compiled
+            return compiled
+        compile_in_namespace(peq_reduced)
+        compile_in_namespace(_one_trajectory)
+        _COMPILED['run'] = compile_in_namespace(_run_batch)
+        # numba's own count (NUMBA_NUM_THREADS, by default the CPUs this process may use;
+        # numba.config sets its names at import, where mypy does not see them).
+        _COMPILED['threads'] = int(getattr(numba.config, 'NUMBA_NUM_THREADS'))
+    return _COMPILED['run'], _COMPILED['threads']
 
 
-def _integrate_compiled(theta, omega, t_end, constants, rtol, atol, first_step, max_step,
-                        max_steps):
-    run, chunks = _compiled()
-    # Small chunks: the stiff trajectories (in contact with a limit) lie together in a
-    # grid, and one core must not get them all.
-    with chunks(64):
-        theta, omega, steps, rejected, finished = run(theta, omega, t_end, constants, rtol,
-                                                      atol, first_step, max_step, max_steps)
+# Trajectories a thread of the compiled engine takes at a time: small, since the stiff
+# ones (in contact with a limit) lie together in a grid and one core must not get them
+# all; large enough that handing them out (some microseconds) costs nothing.
+_THREAD_CHUNK = 64
+
+
+def _integrate_compiled(theta: FloatArray, omega: FloatArray, t_end: float,
+                        constants: tuple[float, ...], rtol: float, atol: float,
+                        first_step: float, max_step: float, max_steps: int) -> BatchResult:
+    """
+    Run the batch compiled, in chunks handed to the next free thread, each without the GIL.
+
+    Python threads rather than numba's ``parallel=True``: the same
+    scheduling (one trajectory per core at a time, chunk by chunk), and a
+    compilation that takes a second less.
+    """
+    run, threads = _compiled()
+    arguments = (t_end, reduced_constants(constants), rtol, atol, first_step, max_step,
+                 max_steps)
+    count = theta.size
+    result = BatchResult(np.empty(count), np.empty(count), np.empty(count, np.int64),
+                         np.empty(count, np.int64))
+    finished = np.empty(count, np.bool_)
+
+    def chunk(start: int) -> None:
+        part = slice(start, start + _THREAD_CHUNK)
+        (result.theta[part], result.omega[part], result.steps[part], result.rejected[part],
+         finished[part]) = run(theta[part], omega[part], *arguments)
+    starts = range(0, count, _THREAD_CHUNK)
+    if threads > 1 and len(starts) > 1:
+        pool = ThreadPoolExecutor(min(threads, len(starts)))
+        try:
+            list(pool.map(chunk, starts))  # list: an exception in a thread is raised here
+        finally:
+            # On an exception (KeyboardInterrupt too) the chunks not yet begun are
+            # dropped: the call ends after those running, not after the whole batch.
+            pool.shutdown(cancel_futures=True)
+    else:
+        for start in starts:
+            chunk(start)
     if not finished.all():
         raise RuntimeError(f'a trajectory needed more than {max_steps} steps')
-    return BatchResult(theta, omega, steps, rejected)
+    return result

@@ -1,19 +1,22 @@
 """
-Parameters: their one definition, the rig defaults, parameter files, RigConfig.
+Parameters: the spec type and its check, the rig defaults, parameter files, RigConfig.
 
-Every node and tool reads its parameters through this module: the specs
-below are the single source of names, defaults, units, ranges and
-descriptions (the ROS nodes turn them into ``ParameterDescriptor``s in
-:mod:`musculo_ros.nodes.node_support`), and :func:`config_from_parameters` is the
-single place where flat parameter values become core objects.
+:class:`ParamSpec` and :func:`check_value` say what a parameter is and
+takes; the rig's own specs, :data:`RIG_PARAMETERS`, are below, and every
+node's are in :mod:`musculo_ros.core.node_parameters` (one spec a name).
+:func:`config_from_parameters` is the single place where flat parameter
+values become core objects.
 
 With no parameter file every node runs the experiment's stable
 arrangement (``config/paper_rig_stable.yaml``, table:exppara): the
 defaults below are those values, and a test keeps the two equal.
 """
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 import math
+import os
+from typing import Any
 
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import RigGeometry
@@ -26,19 +29,19 @@ class ParamSpec:
     """One ROS parameter: name, default (its type is the parameter's type), unit, range."""
 
     name: str
-    default: object
+    default: Any  # bool, int, float, str, list[float] or tuple[str, ...]: see kind
     unit: str
     description: str
-    minimum: float = None
-    maximum: float = None
-    choices: tuple = None  # the values a string parameter may take
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] | None = None  # the values a string parameter may take
 
     @property
-    def kind(self):
+    def kind(self) -> type:
         return type(self.default)
 
 
-def _length(name, metres, description):
+def _length(name: str, metres: float, description: str) -> ParamSpec:
     return ParamSpec(f'geometry.{name}', metres, 'm', description, 0.0, 10.0)
 
 
@@ -82,154 +85,6 @@ RIG_PARAMETERS = (
     ParamSpec('omega0', 0.0, 'rad/s', 'initial joint velocity', -100.0, 100.0),
 )
 
-COMMANDER_PARAMETERS = (
-    ParamSpec('control.actuation', 'weights', '-',
-              'what makes the tensions: weights (the setpoints tell the experimenter the '
-              'masses to hang) or actuators (the setpoints drive them)',
-              choices=('weights', 'actuators')),
-    ParamSpec('publish_rate', 50.0, 'Hz', 'rate at which the setpoints are republished',
-              0.1, 1000.0),
-    ParamSpec('ramp_time', 0.0, 's',
-              "time to ramp the tensions up from zero (0 = the paper's step input)",
-              0.0, 60.0),
-)
-
-SIM_RIG_PARAMETERS = (
-    ParamSpec('rate', 500.0, 'Hz', 'joint state publish rate', 1.0, 10000.0),
-    ParamSpec('real_time_factor', 1.0, '-',
-              'simulated seconds per wall-clock second', 0.01, 1000.0),
-    ParamSpec('publish_clock', False, '-',
-              'publish /clock so that nodes can run on use_sim_time'),
-    ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
-    ParamSpec('clock_rate', 100.0, 'Hz',
-              'most /clock messages per second of wall time (each carries the newest '
-              'sample time; one a wake-up at most, see wake_rate)', 1.0, 1000.0),
-    ParamSpec('initial_tensions', [0.0, 0.0], 'N',
-              'tensions [F1, F2] applied from t = 0 until the first setpoint (default: limp)'),
-    ParamSpec('encoder_output', 'joint_states', '-',
-              'joint_states: publish /joint_states; can: behave as a CiA 406 encoder on the '
-              'CAN bus of the can.* and encoder.* parameters instead',
-              choices=('joint_states', 'can')),
-    ParamSpec('hold_until_release', False, '-',
-              'hold the link at theta0 until the release service is called (the '
-              "experimenter's hand)"),
-    ParamSpec('wake_rate', 100.0, 'Hz',
-              'most wake-ups a wall second: each publishes, in one burst, every joint state '
-              'due since the last (stamps stay on the grid k / rate); not on '
-              'encoder_output:=can, where every frame keeps its own cycle', 1.0, 1000.0),
-)
-
-# Most joint states one wake-up of sim_rig may publish at once: half of what the
-# /joint_states queue keeps (nodes.topics.JOINT_STATE_DEPTH), so that a burst
-# leaves a subscriber the other half for the time it is busy elsewhere.
-MAX_BURST = 500
-_WAKE_RATE = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'wake_rate')
-
-# The CAN bus, shared by encoder_driver and by sim_rig on encoder_output:=can.
-CAN_PARAMETERS = (
-    ParamSpec('can.interface', 'socketcan', '-',
-              'python-can interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...'),
-    ParamSpec('can.channel', 'can0', '-', 'python-can channel (can0, PCAN_USBBUS1, a group '
-              'address for udp_multicast, ...)'),
-    ParamSpec('can.bitrate', 1000000, 'bit/s',
-              'bit rate, for the interfaces that set it (0: leave it as it is)', 0, 8000000),
-    ParamSpec('can.options', '', '-',
-              'further python-can bus arguments, "name=value" separated by commas '
-              '(udp_multicast: "port=43113,hop_limit=0")'),
-)
-
-# The encoder: protocol, scaling, and what the driver watches.
-ENCODER_PARAMETERS = (
-    ParamSpec('encoder.protocol', 'cia406', '-',
-              'cia406: a CANopen encoder (TPDO1, NMT, SDO); dbc: a frame described by a DBC '
-              'file', choices=('cia406', 'dbc')),
-    ParamSpec('encoder.node_id', 1, '-', 'CANopen node id of the encoder', 1, 127),
-    ParamSpec('encoder.nmt_start', True, '-',
-              'send NMT "start remote node" at start-up and after a reboot of the encoder'),
-    ParamSpec('encoder.cyclic_period_ms', 2, 'ms',
-              'cyclic timer of TPDO1 (object 0x6200) written at start-up (0: leave it)',
-              0, 65535),
-    ParamSpec('encoder.signed', False, '-', 'the position in TPDO1 is I32 (else U32)'),
-    ParamSpec('encoder.dbc_file', '', '-', 'DBC file of the dbc protocol'),
-    ParamSpec('encoder.dbc_message', 'JointEncoder', '-', 'message of the DBC file to decode'),
-    ParamSpec('encoder.dbc_signal', 'position_counts', '-',
-              'signal of that message holding the position in counts'),
-    ParamSpec('encoder.counts_per_revolution', 16384, 'counts/rev',
-              'encoder counts per revolution of the joint', 1, 2 ** 31 - 1),
-    ParamSpec('encoder.direction', 1, '-',
-              '+1 or -1: the sign of the joint angle per count', -1, 1),
-    ParamSpec('encoder.zero_offset', 0.0, 'rad',
-              'joint angle at zero counts (the zero service sets it; a multi-turn counter '
-              'may need thousands of rad)', -1e9, 1e9),
-    ParamSpec('encoder.zero_reference', -5.0 * math.pi / 18.0, 'rad',
-              'angle the zero service gives the current position (default: the held '
-              'start angle of the experiment)', -math.pi, math.pi),
-    ParamSpec('encoder.range_counts', 0, 'counts',
-              "the counter's wrap value, across which the angle is unwrapped (0: it never "
-              'wraps)', 0, 2 ** 32),
-    ParamSpec('encoder.velocity_cutoff', 50.0, 'Hz',
-              'cut-off of the low-pass filter on the velocity (0: unfiltered differences)',
-              0.0, 10000.0),
-    ParamSpec('encoder.timeout', 0.5, 's',
-              'no frame for this long is an ERROR, and no joint state goes out', 0.001, 60.0),
-    ParamSpec('encoder.sdo_timeout', 1.0, 's',
-              'longest wait for each SDO answer of the encoder, at start-up; a request left '
-              'unanswered is sent once more (raise it behind a slow adapter)', 0.01, 10.0),
-    ParamSpec('encoder.heartbeat_ms', 100, 'ms',
-              'heartbeat period (0x1017) the driver writes at start-up, and that of '
-              "sim_rig's simulated encoder (0: leave it, none)", 0, 65535),
-)
-
-ENCODER_DRIVER_PARAMETERS = CAN_PARAMETERS + ENCODER_PARAMETERS + (
-    ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState'),
-    ParamSpec('autostart', True, '-',
-              'go to active by itself (configure, activate), so that ros2 run alone works'),
-    ParamSpec('diagnostic_rate', 2.0, 'Hz', 'rate of /diagnostics', 0.1, 10.0),
-)
-
-MONITOR_PARAMETERS = (
-    ParamSpec('tolerance', 1e-3, 'rad', 'band |theta - theta_d| counted as converged',
-              1e-9, 1.0),
-    ParamSpec('settle_window', 0.5, 's',
-              'time theta must stay in the band (or at rest elsewhere) to settle', 1e-3, 60.0),
-    ParamSpec('effort_tolerance', 1e-6, 'N m',
-              'a joint state shows a command applied when its effort is -<J, F> within this',
-              0.0, 1000.0),
-    ParamSpec('rest_velocity', 1e-3, 'rad/s',
-              'speed below which the link counts as at rest', 0.0, 10.0),
-    ParamSpec('stale_timeout', 1.0, 's',
-              'wall-clock time without joint states after which the data is stale',
-              0.01, 60.0),
-    ParamSpec('diagnostic_rate', 2.0, 'Hz', 'rate of /diagnostics', 1.0, 10.0),
-    ParamSpec('release_threshold', 0.01, 'rad',
-              'a rig with no effort in its joint states is timed from the release: the '
-              'first sample this far from the angle it was held at', 1e-6, 1.0),
-    ParamSpec('session', '', '-',
-              'name of this monitoring session, the first part of the run key of every '
-              'status (empty: a random one)'),
-)
-
-RECORDER_PARAMETERS = (
-    ParamSpec('output', '', '-',
-              'directory of the bag to write, which must not exist (empty: '
-              'rosbag2_YYYY_MM_DD-HH_MM_SS in the working directory, as ros2 bag record)'),
-    ParamSpec('storage', 'mcap', '-', 'rosbag2 storage plugin', choices=('mcap', 'sqlite3')),
-    ParamSpec('topics', ('/joint_states', '/tension_setpoints', '/theta_d', '/diagnostics',
-                         '/clock'), '-',
-              'topics to record, each once a publisher of it appears'),
-    ParamSpec('discovery_period', 0.1, 's',
-              'how often the ROS graph is searched for publishers of the topics', 0.01, 10.0),
-    ParamSpec('diagnostic_rate', 1.0, 'Hz',
-              'statuses of the recording on /diagnostics per second of wall time', 0.1, 10.0),
-)
-
-# Every parameter some node of the package declares: a name outside these
-# (a typo such as thetad) is an error, wherever it is given.
-ALL_PARAMETERS = (RIG_PARAMETERS + COMMANDER_PARAMETERS + SIM_RIG_PARAMETERS + MONITOR_PARAMETERS
-                  + tuple(spec for spec in RECORDER_PARAMETERS if spec.name != 'diagnostic_rate')
-                  + tuple(spec for spec in ENCODER_DRIVER_PARAMETERS
-                          if spec.name not in ('joint_name', 'diagnostic_rate')))
-
 # Parameters a parameter file must give for the stability report: a case
 # is described by all of its geometry, dynamics, control and target.
 _REQUIRED_IN_FILE = tuple(
@@ -265,18 +120,18 @@ class RigConfig:
     geometry: RigGeometry
     dynamics: Dynamics
     control: Control
-    analysis_theta0: float  # None: just inside the bound of theta01
+    analysis_theta0: float | None  # None: just inside the bound of theta01
     theta_d: float
     theta0: float
     omega0: float
 
-    def with_theta_d(self, theta_d):
+    def with_theta_d(self, theta_d: float) -> 'RigConfig':
         """Return the same case with another target, checked against the joint range."""
         values = self.as_parameters()
         values['theta_d'] = float(theta_d)
         return config_from_parameters(values)
 
-    def as_parameters(self):
+    def as_parameters(self) -> dict[str, float]:
         """Flat parameter values as in a parameter file."""
         values = {f'geometry.{k}': v for k, v in self.geometry.as_dict().items()}
         values.update({f'dynamics.{k}': v for k, v in self.dynamics.__dict__.items()})
@@ -286,17 +141,17 @@ class RigConfig:
         return values
 
 
-def default_parameters(specs=RIG_PARAMETERS):
+def default_parameters(specs: Iterable[ParamSpec] = RIG_PARAMETERS) -> dict[str, Any]:
     return {spec.name: spec.default for spec in specs}
 
 
-def range_text(spec):
+def range_text(spec: ParamSpec) -> str:
     """Return a spec's range as ``[minimum, maximum]``, integers in full (not 2.14748e+09)."""
     return '[' + ', '.join(str(bound) if isinstance(bound, int) else f'{bound:g}'
                            for bound in (spec.minimum, spec.maximum)) + ']'
 
 
-def check_value(spec, value):
+def check_value(spec: ParamSpec, value: Any) -> Any:
     """Check one value against its spec's type and range; return it (ints as given)."""
     if spec.kind is float:
         if isinstance(value, bool) or not isinstance(value, float):
@@ -329,33 +184,7 @@ def check_value(spec, value):
     return value
 
 
-def wake_plan(rate, real_time_factor, wake_rate):
-    """
-    Return ``(samples per wake-up, wake period in wall s)`` of sim_rig's timer.
-
-    ``rate`` (Hz of simulated time) times ``real_time_factor`` is the
-    number of samples due a wall second; the node wakes at most
-    ``wake_rate`` times a wall second and then publishes whole bursts of
-    the same number of samples, the fewest that keep to that bound (a
-    sample rate below ``wake_rate``: one wake-up per sample). Raises
-    :class:`InvalidParameter` naming ``wake_rate`` when a burst would
-    exceed :data:`MAX_BURST`.
-    """
-    per_wall_second = rate * real_time_factor
-    # The fewest whole samples per wake-up (1e-9: 1000 / 100 is 10, not 11).
-    burst = max(1, math.ceil(per_wall_second / wake_rate - 1e-9))
-    if burst > MAX_BURST:
-        least = per_wall_second / MAX_BURST
-        remedy = (f'use at least {least:g} Hz' if least <= _WAKE_RATE.maximum
-                  else 'lower rate or real_time_factor')
-        raise InvalidParameter('wake_rate', f'{wake_rate:g} Hz would publish {burst} joint states '
-                                            f'a wake-up (rate x real_time_factor = '
-                                            f'{per_wall_second:g} a wall second), more than '
-                                            f'the {MAX_BURST} a burst may hold: {remedy}')
-    return burst, burst / per_wall_second
-
-
-def command_line_theta_d(text: str) -> list:
+def command_line_theta_d(text: str) -> list[dict[str, float]]:
     """
     Return the commander's parameters for a launch file's ``theta_d:=`` (``''``: not given).
 
@@ -373,7 +202,7 @@ def command_line_theta_d(text: str) -> list:
     return [{'theta_d': check_value(_THETA_D, value)}]
 
 
-def config_from_parameters(values):
+def config_from_parameters(values: Mapping[str, Any]) -> RigConfig:
     """
     Build a :class:`RigConfig` from flat parameter values; the one parser of them.
 
@@ -418,7 +247,7 @@ def config_from_parameters(values):
                      merged['theta0'], merged['omega0'])
 
 
-def load_parameter_file(path):
+def load_parameter_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     Read a ROS 2 parameter file into flat ``{'group.name': value}``.
 
@@ -438,7 +267,7 @@ def load_parameter_file(path):
         raise InvalidParameter('params_file', f'{path} is not a ROS 2 parameter file '
                                               '(expected "<node>: ros__parameters: ...")')
     sections = sorted(document.items(), key=lambda item: item[0] != '/**')
-    flat = {}
+    flat: dict[str, Any] = {}
     for node, section in sections:
         if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
             raise InvalidParameter('params_file', f'{path}: section {node!r} has no '
@@ -447,7 +276,7 @@ def load_parameter_file(path):
     return flat
 
 
-def _flatten(tree, prefix, out):
+def _flatten(tree: Mapping[str, Any], prefix: str, out: dict[str, Any]) -> None:
     for key, value in tree.items():
         name = f'{prefix}{key}'
         if isinstance(value, dict):
@@ -456,7 +285,7 @@ def _flatten(tree, prefix, out):
             out[name] = value
 
 
-def config_from_file(path, theta_d=None):
+def config_from_file(path: str | os.PathLike[str], theta_d: float | None = None) -> RigConfig:
     """
     Read a case from a parameter file, strictly: all rig groups must be given.
 

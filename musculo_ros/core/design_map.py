@@ -26,15 +26,23 @@ Vectorised over theta_d (one geometry per parameter value, each row one
 call of the model's array functions). No ROS, no plotting.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 import enum
 import math
+from typing import Any, TYPE_CHECKING
 
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.model import RigGeometry, SIGNED_FIELDS, tensions_within
+from musculo_ros.core.model import FloatArray, RigGeometry, SIGNED_FIELDS, tensions_within
 from musculo_ros.core.stability import (exact_criterion, resolve_theta0, theorem_holds,
                                         theorem_interval)
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from musculo_ros.core.config import Dynamics, RigConfig
 
 # The geometry fields a sweep may set, in RigGeometry's order.
 GEOMETRY_FIELDS = tuple(f.name for f in fields(RigGeometry))
@@ -50,11 +58,11 @@ class Region(enum.IntEnum):
     STABLE_EXACT = 4  # commandable, P''(theta_d) > 0, not guaranteed by thm:sc
     STABLE_THEOREM = 5  # commandable and guaranteed by thm:sc (so P'' > 0 too)
 
-    def __str__(self):
+    def __str__(self) -> str:
         return self.name.lower()
 
 
-def check_sweep(parameters, low, high):
+def check_sweep(parameters: Sequence[str], low: float, high: float) -> None:
     """
     Check a sweep of the geometry fields ``parameters`` over [low, high] metres.
 
@@ -81,7 +89,7 @@ def check_sweep(parameters, low, high):
                                         f'got {low} m')
 
 
-def joint_range_angles(dynamics, count):
+def joint_range_angles(dynamics: Dynamics, count: int) -> FloatArray:
     """``count`` theta_d (rad), the centres of equal cells spanning the joint range."""
     step = (dynamics.theta_max - dynamics.theta_min) / count
     return dynamics.theta_min + step * (np.arange(count) + 0.5)
@@ -91,7 +99,7 @@ def joint_range_angles(dynamics, count):
 class DesignMap:
     """A stability map: theta_d (columns) against a swept geometry value (rows)."""
 
-    parameters: tuple  # the geometry fields set to each value
+    parameters: tuple[str, ...]  # the geometry fields set to each value
     values: np.ndarray  # (M,) swept values, m
     theta_d: np.ndarray  # (N,) target angles, rad
     regions: np.ndarray  # (M, N) Region codes
@@ -102,23 +110,23 @@ class DesignMap:
     stiffness: np.ndarray  # (M, N) P''(theta_d), N m/rad; NaN on invalid rows
     tensions: np.ndarray  # (M, N, 2) v(theta_d), N; NaN on invalid rows
     theta0: np.ndarray  # (M,) theta0 used (rad); NaN where invalid or theta01 fails
-    errors: list  # (M,) None, or why the row is invalid / why thm:sc does not apply
+    errors: list[str | None]  # (M,) None, or why the row is invalid / why thm:sc does not apply
     max_tension: float
 
     @property
-    def valid(self):
+    def valid(self) -> npt.NDArray[np.bool_]:
         """(M,) True where the geometry is valid."""
         return self.regions[:, 0] != Region.INVALID_GEOMETRY
 
-    def fractions(self):
+    def fractions(self) -> dict[str, float]:
         """Share of the grid in each region, keyed by the region's name."""
         return {str(r): float(np.count_nonzero(self.regions == r)) / self.regions.size
                 for r in Region}
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary: fractions, ranges and, per value, the stable theta_d intervals."""
         spacing = float(self.theta_d[1] - self.theta_d[0]) if len(self.theta_d) > 1 else None
-        rows = []
+        rows: list[dict[str, Any]] = []
         for k, value in enumerate(self.values):
             commandable = self.exact[k] & self.within_max[k]
             rows.append({
@@ -140,7 +148,7 @@ class DesignMap:
         }
 
 
-def runs(theta, mask):
+def runs(theta: FloatArray, mask: npt.ArrayLike) -> list[list[float]]:
     """Return the closed intervals [first, last] of theta over the runs of True in ``mask``."""
     mask = np.asarray(mask, dtype=bool)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
@@ -148,7 +156,8 @@ def runs(theta, mask):
             for start, stop in zip(edges[0::2], edges[1::2])]
 
 
-def design_map(config, parameters, values, theta_d):
+def design_map(config: RigConfig, parameters: Sequence[str], values: npt.ArrayLike,
+               theta_d: npt.ArrayLike) -> DesignMap:
     """
     Classify every (value, theta_d) of a sweep of ``parameters`` for the case ``config``.
 
@@ -172,7 +181,7 @@ def design_map(config, parameters, values, theta_d):
     tensions = np.full((rows, columns, 2), math.nan)
     theta0 = np.full(rows, math.nan)
     valid = np.zeros(rows, dtype=bool)
-    errors = [None] * rows
+    errors: list[str | None] = [None] * rows
     muscle1_tension = config.control.muscle1_tension
     max_tension = config.control.max_tension
     for k, value in enumerate(values):

@@ -28,26 +28,42 @@ right-hand side is :func:`peq_derivative`, the model's
 :mod:`musculo_ros.core.batch` for large batches).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
 import math
 import time
+from typing import Any, cast, TYPE_CHECKING
 
-from musculo_ros.core.model import potential_slope
+from musculo_ros.core.model import FloatArray, potential_slope, RigGeometry
 import numpy as np
+import numpy.typing as npt
 from scipy.integrate._ivp import dop853_coefficients as _dop853
 from scipy.optimize import brentq
+
+if TYPE_CHECKING:
+    from musculo_ros.core.config import Dynamics
+
+# (theta rad, omega rad/s): one state of the rig.
+State = tuple[float, float]
+# (theta, omega) -> (theta', theta''): eq:peq under given tensions.
+Derivative = Callable[[float, float], State]
+# Tensions (F1, F2) in N: a sequence or an array of two.
+Tensions = Sequence[float] | npt.NDArray[np.floating[Any]]
 
 # Dense-output samples per step used to spot a joint-limit crossing inside it.
 _CROSSING_SAMPLES = 4
 
 
-def penalty_torque(dynamics, theta):
+def penalty_torque(dynamics: Dynamics, theta: npt.ArrayLike) -> FloatArray:
     """Return the joint-limit terms of eq:peq, ``((th - th_max)^+ - (th_min - th)^+) / eps``."""
     over = np.maximum(np.asarray(theta, dtype=float) - dynamics.theta_max, 0.0)
     under = np.maximum(dynamics.theta_min - np.asarray(theta, dtype=float), 0.0)
     return (over - under) / dynamics.penalty_epsilon
 
 
-def acceleration(geometry, dynamics, tensions, theta, omega):
+def acceleration(geometry: RigGeometry, dynamics: Dynamics, tensions: npt.ArrayLike,
+                 theta: float | FloatArray, omega: float | FloatArray) -> FloatArray:
     """Return theta'' in rad/s^2, solved from eq:peq for constant tensions F."""
     generalised_force = (dynamics.viscosity * omega
                          + potential_slope(geometry, theta, tensions)
@@ -55,7 +71,7 @@ def acceleration(geometry, dynamics, tensions, theta, omega):
     return -generalised_force / dynamics.inertia
 
 
-def peq_derivative(theta, omega, constants):
+def peq_derivative(theta: float, omega: float, constants: tuple[float, ...]) -> State:
     """
     Return ``(theta', theta'')`` of eq:peq for one state, in plain floats.
 
@@ -84,20 +100,21 @@ def peq_derivative(theta, omega, constants):
 class ScalarModel:
     """eq:peq of one geometry and dynamics as :func:`peq_derivative` takes it."""
 
-    def __init__(self, geometry, dynamics):
+    def __init__(self, geometry: RigGeometry, dynamics: Dynamics) -> None:
         a, b, c = geometry.coefficients()
         # The constants of fdef, as RigGeometry computes them: A = b sqrt(a^2 + c^2),
         # B = a^2 + b^2 + c^2, and alpha.
-        self._fdef = tuple((b * np.hypot(a, c)).tolist() + (a * a + b * b + c * c).tolist()
-                           + geometry.alphas().tolist())
+        self._fdef: tuple[float, ...] = tuple(
+            (b * np.hypot(a, c)).tolist() + (a * a + b * b + c * c).tolist()
+            + geometry.alphas().tolist())
         self._dynamics = (dynamics.viscosity, dynamics.inertia, dynamics.penalty_epsilon,
                           dynamics.theta_min, dynamics.theta_max)
 
-    def constants(self, tensions):
+    def constants(self, tensions: Tensions) -> tuple[float, ...]:
         """Return the ``constants`` of :func:`peq_derivative` under tensions (F1, F2) in N."""
         return self._fdef + (float(tensions[0]), float(tensions[1])) + self._dynamics
 
-    def potential_slope(self, theta, tensions):
+    def potential_slope(self, theta: float, tensions: Tensions) -> float:
         """P'(theta) = <J(theta), F> in N m for one angle (rad) and tensions (F1, F2) in N."""
         # theta'' at rest and without viscosity or penalty is -P'/I: undo the division
         # exactly by asking with I = 1 (and the limits out of reach).
@@ -105,17 +122,17 @@ class ScalarModel:
                                   -math.inf, math.inf)
         return -peq_derivative(theta, 0.0, constants)[1]
 
-    def derivative(self, tensions):
+    def derivative(self, tensions: Tensions) -> Derivative:
         """Return ``(theta, omega) -> (theta', theta'')`` under tensions (F1, F2) in N."""
         constants = self.constants(tensions)
 
-        def rhs(theta, omega):
+        def rhs(theta: float, omega: float) -> State:
             return peq_derivative(theta, omega, constants)
         return rhs
 
 
 # The DOP853 tableau as sparse rows of plain floats: ((j, a_ij), ...) for stage i.
-def _sparse(row):
+def _sparse(row: Iterable[float]) -> tuple[tuple[int, float], ...]:
     return tuple((j, float(value)) for j, value in enumerate(row) if value != 0.0)
 
 
@@ -132,7 +149,8 @@ _MAX_FACTOR = 10.0
 _ERROR_EXPONENT = -1.0 / 8.0  # -1 / (order of the error estimator + 1)
 
 
-def _combine(row, k_theta, k_omega):
+def _combine(row: Iterable[tuple[int, float]], k_theta: Sequence[float],
+             k_omega: Sequence[float]) -> State:
     """Return ``(sum a_j k_theta[j], sum a_j k_omega[j])`` over a sparse row."""
     st = so = 0.0
     for j, a in row:
@@ -146,11 +164,12 @@ class _DenseStep:
 
     __slots__ = ('t_old', 'h', 'theta0', 'omega0', 'coefficients')
 
-    def __init__(self, t_old, h, theta0, omega0, coefficients):
+    def __init__(self, t_old: float, h: float, theta0: float, omega0: float,
+                 coefficients: tuple[State, ...]) -> None:
         self.t_old, self.h, self.theta0, self.omega0 = t_old, h, theta0, omega0
         self.coefficients = coefficients  # ((F_theta, F_omega) for F6, F5, ... F0)
 
-    def __call__(self, t):
+    def __call__(self, t: float) -> State:
         """Return ``(theta, omega)`` at ``t`` inside the step."""
         x = (t - self.t_old) / self.h
         y = 1.0 - x
@@ -176,17 +195,18 @@ class _Dop853:
     dense output. ``t_old``/``t`` bound the last step.
     """
 
-    def __init__(self, rhs, t, theta, omega, rtol, atol):
+    def __init__(self, rhs: Derivative, t: float, theta: float, omega: float, rtol: float,
+                 atol: float) -> None:
         self.rhs = rhs
         self.rtol, self.atol = rtol, atol
         self.t, self.theta, self.omega = t, theta, omega
-        self.t_old = None
+        self.t_old: float | None = None
         self.f = rhs(theta, omega)
         self.h_abs = self._first_step()
-        self._k = None
-        self._old = None
+        self._k: tuple[list[float], list[float]] | None = None
+        self._old: tuple[float, float, float, float, State] | None = None
 
-    def _first_step(self):
+    def _first_step(self) -> float:
         # Hairer, Norsett & Wanner, Solving ODEs I, II.4, as scipy's select_initial_step.
         rtol, atol, rhs = self.rtol, self.atol, self.rhs
         theta, omega = self.theta, self.omega
@@ -204,7 +224,7 @@ class _Dop853:
             h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
         return min(100.0 * h0, h1)
 
-    def step(self):
+    def step(self) -> None:
         """Take one accepted step; raise RuntimeError if the step size underflows."""
         rhs, rtol, atol = self.rhs, self.rtol, self.atol
         t, theta, omega = self.t, self.theta, self.omega
@@ -250,8 +270,9 @@ class _Dop853:
         self._k = (k_theta, k_omega)
         self.t_old, self.t, self.theta, self.omega, self.f = t, t_new, theta_new, omega_new, f_new
 
-    def dense(self):
+    def dense(self) -> _DenseStep:
         """Return the dense output of the last step (three more evaluations)."""
+        assert self._old is not None and self._k is not None, 'dense() before a step()'
         t_old, theta_old, omega_old, h, f_old = self._old
         k_theta, k_omega = list(self._k[0]), list(self._k[1])
         for stage in range(_STAGES + 1, _dop853.N_STAGES_EXTENDED):
@@ -282,7 +303,15 @@ class PenalisedRig:
     until :meth:`release`.
     """
 
-    def __init__(self, geometry, dynamics, theta0, omega0, t0=0.0, rtol=1e-10, atol=1e-12):
+    # Set by _restart and _new_solver.
+    _time: float
+    _state: State
+    _piece: _DenseStep | None
+    _solver: _Dop853
+    _segment_start: float
+
+    def __init__(self, geometry: RigGeometry, dynamics: Dynamics, theta0: float, omega0: float,
+                 t0: float = 0.0, rtol: float = 1e-10, atol: float = 1e-12) -> None:
         self.geometry = geometry
         self.dynamics = dynamics
         self.rtol = rtol
@@ -290,25 +319,26 @@ class PenalisedRig:
         self.tensions = np.zeros(2)
         self.steps = 0
         self.held = False
-        self.crossings = []  # (t, theta, omega) at every joint-limit crossing, in order
+        # (t, theta, omega) at every joint-limit crossing, in order
+        self.crossings: list[tuple[float, float, float]] = []
         self._limits = (dynamics.theta_min, dynamics.theta_max)
         self._model = ScalarModel(geometry, dynamics)
         self._rhs = self._model.derivative(self.tensions)
         self._restart(float(t0), (float(theta0), float(omega0)))
 
     @property
-    def time(self):
+    def time(self) -> float:
         return self._time
 
-    def state(self):
+    def state(self) -> State:
         """``(theta, omega)`` at :attr:`time`."""
         return self._state
 
-    def torque(self):
+    def torque(self) -> float:
         """Joint torque tau = -<J(theta), F> at :attr:`time`, in N m (without the penalty)."""
         return -self._model.potential_slope(self._state[0], self._tension_values)
 
-    def set_tensions(self, tensions, at_time=None):
+    def set_tensions(self, tensions: npt.ArrayLike, at_time: float | None = None) -> None:
         """Apply constant tensions F = (F1, F2) in N from ``at_time`` (default: now) on."""
         if at_time is not None:
             self.advance(at_time)
@@ -316,19 +346,19 @@ class PenalisedRig:
         self._rhs = self._model.derivative(self.tensions)
         self._restart(self._time, self._state)
 
-    def hold(self):
+    def hold(self) -> None:
         """Hold the link at its angle, at rest, from now until :meth:`release`."""
         self.held = True
         self._state = (self._state[0], 0.0)
 
-    def release(self, at_time=None):
+    def release(self, at_time: float | None = None) -> None:
         """Let go of the link at ``at_time`` (default: now): it starts from rest there."""
         if at_time is not None:
             self.advance(at_time)
         self.held = False
         self._restart(self._time, self._state)
 
-    def advance(self, t, deadline=None):
+    def advance(self, t: float, deadline: float | None = None) -> State | None:
         """
         Integrate to time ``t`` and return ``(theta, omega)`` there.
 
@@ -348,29 +378,31 @@ class PenalisedRig:
             if deadline is not None and self._solver.t < t and time.monotonic() > deadline:
                 return None
         if t > self._time:
+            # Later than the last restart: a step was taken, so there is a piece.
+            assert self._piece is not None
             self._state = self._piece(t)
             self._time = t
         return self._state
 
     @property
-    def _tension_values(self):
+    def _tension_values(self) -> State:
         return (float(self.tensions[0]), float(self.tensions[1]))
 
-    def _restart(self, t, state):
+    def _restart(self, t: float, state: State) -> None:
         self._time = t
         self._state = state
         self._piece = None
         self._new_solver(t, state)
 
-    def _new_solver(self, t, state):
+    def _new_solver(self, t: float, state: State) -> None:
         self._solver = _Dop853(self._rhs, t, state[0], state[1], self.rtol, self.atol)
         self._segment_start = t
 
-    def _step(self):
+    def _step(self) -> None:
         self._solver.step()
         self.steps += 1
         dense = self._solver.dense()
-        crossing = self._first_crossing(dense, self._solver.t_old, self._solver.t)
+        crossing = self._first_crossing(dense, cast(float, self._solver.t_old), self._solver.t)
         # The dense output of the last step answers every query up to its end
         # (cut at a limit crossing); queries never go back further than that.
         self._piece = dense
@@ -380,11 +412,11 @@ class PenalisedRig:
             self.crossings.append((float(crossing), state[0], state[1]))
             self._new_solver(crossing, state)
 
-    def _first_crossing(self, dense, t_old, t_new):
+    def _first_crossing(self, dense: _DenseStep, t_old: float, t_new: float) -> float | None:
         count = _CROSSING_SAMPLES + 1
         samples = [t_old + (t_new - t_old) * k / count for k in range(count)] + [t_new]
         theta = [dense(s)[0] for s in samples]
-        earliest = None
+        earliest: float | None = None
         for limit in self._limits:
             for k in range(len(samples) - 1):
                 if (theta[k] - limit) * (theta[k + 1] - limit) < 0.0:

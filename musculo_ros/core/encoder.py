@@ -30,7 +30,7 @@ class EncoderScaling:
     zero_offset: float = 0.0
     range_counts: int = 0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.counts_per_revolution <= 0:
             raise InvalidParameter('encoder.counts_per_revolution', 'must be positive, got '
                                    f'{self.counts_per_revolution}')
@@ -40,12 +40,12 @@ class EncoderScaling:
             raise InvalidParameter('encoder.range_counts', 'must be 0 (no wrap) or at least 2, '
                                    f'got {self.range_counts}')
 
-    def angle(self, counts):
+    def angle(self, counts: float) -> float:
         """Return the joint angle, in rad, of an unwrapped count."""
         return self.direction * 2.0 * math.pi * counts / self.counts_per_revolution \
             + self.zero_offset
 
-    def offset_for(self, counts, reference):
+    def offset_for(self, counts: float, reference: float) -> float:
         """Return the zero offset (rad) that makes ``counts`` read ``reference`` rad."""
         return reference - self.direction * 2.0 * math.pi * counts / self.counts_per_revolution
 
@@ -59,19 +59,20 @@ class Unwrapper:
     per revolution that is two revolutions between frames.
     """
 
-    def __init__(self, range_counts, centred=False):
+    def __init__(self, range_counts: int, centred: bool = False) -> None:
         # centred: the first value is taken in [-range/2, range/2), as for a
         # U32 position field whose wrap is that of the field, not the encoder's.
         self.range_counts = range_counts
         self.centred = centred
-        self._last_raw = None
-        self._unwrapped = 0
+        # Counter values are numbers, not only ints: a DBC signal may be scaled.
+        self._last_raw: float | None = None
+        self._unwrapped: float = 0
 
-    def reset(self):
+    def reset(self) -> None:
         """Start again from the next value (the encoder rebooted)."""
         self._last_raw = None
 
-    def __call__(self, raw):
+    def __call__(self, raw: float) -> float:
         """Take one raw counter value; return the unwrapped count."""
         if self.range_counts == 0:
             return raw
@@ -98,22 +99,22 @@ class VelocityEstimator:
     nothing.
     """
 
-    def __init__(self, cutoff):
+    def __init__(self, cutoff: float) -> None:
         if cutoff < 0.0:
             raise InvalidParameter('encoder.velocity_cutoff', f'must be >= 0, got {cutoff}')
         self.cutoff = cutoff
         self.reset()
 
-    def reset(self):
-        self._last = None  # (time s, angle rad)
+    def reset(self) -> None:
+        self._last: tuple[float, float] | None = None  # (time s, angle rad)
         self.velocity = 0.0
 
-    def shift(self, offset):
+    def shift(self, offset: float) -> None:
         """Move the last angle by ``offset`` rad (the zero moved): no jump in the velocity."""
         if self._last is not None:
             self._last = (self._last[0], self._last[1] + offset)
 
-    def __call__(self, t, theta):
+    def __call__(self, t: float, theta: float) -> float:
         """Take the angle ``theta`` (rad) received at ``t`` (s); return the velocity."""
         if self._last is not None:
             dt = t - self._last[0]
@@ -137,7 +138,7 @@ class LinkState(str, enum.Enum):
     TIMEOUT = 'timeout'
     BUS_DOWN = 'bus down'
 
-    def __str__(self):
+    def __str__(self) -> str:
         return self.value
 
 
@@ -155,7 +156,7 @@ class FrameWatch:
     stale angle is never republished.
     """
 
-    def __init__(self, timeout):
+    def __init__(self, timeout: float) -> None:
         self.timeout = timeout
         self.frames_decoded = 0
         self.malformed_frames = 0
@@ -164,12 +165,12 @@ class FrameWatch:
         self.reconnects = 0
         self.reboots = 0
         self.bus_up = False
-        self._last_frame = None
-        self._window_start = None
+        self._last_frame: float | None = None
+        self._window_start: float | None = None
         self._window_count = 0
         self.frame_rate = 0.0
 
-    def decoded(self, now):
+    def decoded(self, now: float) -> None:
         """Count one decoded position frame received at ``now``."""
         self.frames_decoded += 1
         self._last_frame = now
@@ -180,11 +181,11 @@ class FrameWatch:
             self.frame_rate = self._window_count / (now - self._window_start)
             self._window_start, self._window_count = now, 0
 
-    def age(self, now):
+    def age(self, now: float) -> float:
         """Return the seconds since the last decoded frame (inf before the first)."""
         return math.inf if self._last_frame is None else now - self._last_frame
 
-    def state(self, now):
+    def state(self, now: float) -> LinkState:
         """Return the :class:`LinkState` at ``now``."""
         if not self.bus_up:
             return LinkState.BUS_DOWN
@@ -194,6 +195,6 @@ class FrameWatch:
             return LinkState.TIMEOUT
         return LinkState.OK
 
-    def rate(self, now):
+    def rate(self, now: float) -> float:
         """Return the frame rate of the last window in Hz, 0 once the frames stopped."""
         return 0.0 if self.age(now) > max(self.timeout, RATE_WINDOW) else self.frame_rate

@@ -9,7 +9,7 @@ class InvalidParameter(ValueError):
     tool or a node can print it as it is.
     """
 
-    def __init__(self, parameter, reason):
+    def __init__(self, parameter: str, reason: str) -> None:
         self.parameter = parameter
         self.reason = reason
         super().__init__(f'{parameter}: {reason}')

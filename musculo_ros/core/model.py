@@ -9,11 +9,17 @@ Segment order everywhere is ``(1,1), (1,2), (2,1), (2,2)``: segment
 ``(i, j)`` is the piece ``P_ij P_i(j+1)`` of muscle ``i``.
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 import math
+from typing import Any, ClassVar, Literal, overload, TYPE_CHECKING
 
 from musculo_ros.core.errors import InvalidParameter
 import numpy as np
+import numpy.typing as npt
+
+# Arrays of floats (lengths, angles, tensions, torques): what every function returns.
+FloatArray = npt.NDArray[np.floating[Any]]
 
 SEGMENTS = ((1, 1), (1, 2), (2, 1), (2, 2))
 # The fields of RigGeometry that are signed offsets; every other one is a length > 0.
@@ -47,8 +53,10 @@ class RigGeometry:
     r2: float
     s1: float
     s2: float
+    if TYPE_CHECKING:  # each instance's, set in __post_init__; no field of the dataclass
+        _fdef_constants: ClassVar[tuple[FloatArray, FloatArray, FloatArray]]
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for field in fields(self):
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -61,12 +69,12 @@ class RigGeometry:
                 raise InvalidParameter(
                     f'geometry.{field.name}', f'must be a positive length in metres, got {value}')
         # eq:assum2: a_1j > 0 and a_2j < 0; with r_i > 0 it comes down to L0 - b_i > 0.
-        for i, b in ((1, self.b1), (2, self.b2)):
-            if self.L0 - b <= 0.0:
+        for i, offset in ((1, self.b1), (2, self.b2)):
+            if self.L0 - offset <= 0.0:
                 raise InvalidParameter(
                     f'geometry.b{i}',
                     f'eq:assum2 needs L0 - b{i} > 0 (a_{i}1 of the wrong sign), '
-                    f'got L0 - b{i} = {self.L0 - b:.6g} m')
+                    f'got L0 - b{i} = {self.L0 - offset:.6g} m')
         a, b, c = self.coefficients()
         radius = np.hypot(a, c)
         for k, (i, j) in enumerate(SEGMENTS):
@@ -82,43 +90,53 @@ class RigGeometry:
             b * radius, a * a + b * b + c * c, np.mod(np.arctan2(c, a), 2.0 * math.pi)))
 
     @classmethod
-    def from_mapping(cls, values):
+    def from_mapping(cls, values: Mapping[str, float]) -> 'RigGeometry':
         """Build from a mapping with the keys ``L0``, ``b1``, ... ``s2``."""
         missing = [f.name for f in fields(cls) if f.name not in values]
         if missing:
             raise InvalidParameter(f'geometry.{missing[0]}', 'is missing')
         return cls(**{f.name: values[f.name] for f in fields(cls)})
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, float]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
-    def coefficients(self):
+    def coefficients(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Return ``(a, b, c)``, each of shape (4,), of eq:defaijbijcij."""
         a = np.array([self.L0 - self.b1, self.r1, -(self.L0 - self.b2), -self.r2])
         b = np.array([-self.l1, -self.l1, -self.l2, -self.l2])
         c = np.array([self.d1, self.s1, self.d2, self.s2])
         return a, b, c
 
-    def alphas(self):
+    def alphas(self) -> FloatArray:
         """Return the angles alpha_ij in [0, 2 pi) of fdef, shape (4,)."""
         return self._fdef_constants[2].copy()
 
-    def _terms(self, theta):
+    def _terms(self, theta: npt.ArrayLike
+               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Broadcast pieces of fdef: A, B, sin and cos of theta/2 + alpha."""
         big_a, big_b, alpha = self._fdef_constants
         phase = np.asarray(theta, dtype=float)[..., None] / 2.0 + alpha
         return big_a, big_b, np.sin(phase), np.cos(phase)
 
-    def segment_lengths(self, theta):
+    def segment_lengths(self, theta: npt.ArrayLike) -> FloatArray:
         """Segment lengths q_ij(theta) = f(theta; i, j) of fdef, shape (..., 4)."""
         big_a, big_b, sin_p, _ = self._terms(theta)
         return np.sqrt(big_b + 2.0 * big_a * sin_p)
 
-    def segment_length_slopes(self, theta):
+    def segment_length_slopes(self, theta: npt.ArrayLike) -> FloatArray:
         """Return dq_ij/dtheta alone, shape (..., 4)."""
         return self.segment_length_derivatives(theta, second=False)[1]
 
-    def segment_length_derivatives(self, theta, second=True):
+    @overload
+    def segment_length_derivatives(self, theta: npt.ArrayLike, second: Literal[True] = True
+                                   ) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+
+    @overload
+    def segment_length_derivatives(self, theta: npt.ArrayLike, second: Literal[False]
+                                   ) -> tuple[FloatArray, FloatArray, None]: ...
+
+    def segment_length_derivatives(self, theta: npt.ArrayLike, second: bool = True
+                                   ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         """
         Return ``(q_ij, dq_ij/dtheta, d2q_ij/dtheta2)`` in closed form, each (..., 4).
 
@@ -135,24 +153,25 @@ class RigGeometry:
         d2f = -big_a * (big_a * sin_p * sin_p + big_b * sin_p + big_a) / (4.0 * f ** 3)
         return f, df, d2f
 
-    def muscle_lengths(self, theta):
+    def muscle_lengths(self, theta: npt.ArrayLike) -> FloatArray:
         """Muscle lengths q = (q_1, q_2), q_i = q_i1 + q_i2, shape (..., 2)."""
         return _per_muscle(self.segment_lengths(theta))
 
-    def moment_arms(self, theta):
+    def moment_arms(self, theta: npt.ArrayLike) -> FloatArray:
         """Moment-arm vector J(theta) = dq/dtheta, shape (..., 2)."""
         return _per_muscle(self.segment_length_slopes(theta))
 
-    def moment_arm_derivatives(self, theta):
+    def moment_arm_derivatives(self, theta: npt.ArrayLike) -> FloatArray:
         """dJ/dtheta = d2q/dtheta2, shape (..., 2)."""
         return _per_muscle(self.segment_length_derivatives(theta)[2])
 
 
-def _per_muscle(per_segment):
+def _per_muscle(per_segment: FloatArray) -> FloatArray:
     return per_segment[..., 0::2] + per_segment[..., 1::2]
 
 
-def internal_force(geometry, theta_d, muscle1_tension):
+def internal_force(geometry: RigGeometry, theta_d: npt.ArrayLike,
+                   muscle1_tension: npt.ArrayLike) -> FloatArray:
     """
     Balanced internal force v(theta_d) = k (dq2/dtheta(theta_d), -dq1/dtheta(theta_d)).
 
@@ -171,30 +190,35 @@ def internal_force(geometry, theta_d, muscle1_tension):
         return np.stack([tension1, -tension1 * dq1 / dq2], axis=-1)
 
 
-def joint_torque(geometry, theta, tensions):
+def joint_torque(geometry: RigGeometry, theta: npt.ArrayLike,
+                 tensions: npt.ArrayLike) -> FloatArray:
     """Joint torque tau(theta) = -<J(theta), F> (introduction) in N m."""
     return -np.sum(geometry.moment_arms(theta) * np.asarray(tensions, dtype=float), axis=-1)
 
 
-def potential(geometry, theta, theta_d, tensions):
+def potential(geometry: RigGeometry, theta: npt.ArrayLike, theta_d: npt.ArrayLike,
+              tensions: npt.ArrayLike) -> FloatArray:
     """Potential P(theta) = <q(theta) - q(theta_d), F> (section 4) in joules."""
     q = geometry.muscle_lengths(theta)
     q_d = geometry.muscle_lengths(theta_d)
     return np.sum((q - q_d) * np.asarray(tensions, dtype=float), axis=-1)
 
 
-def potential_slope(geometry, theta, tensions):
+def potential_slope(geometry: RigGeometry, theta: npt.ArrayLike,
+                    tensions: npt.ArrayLike) -> FloatArray:
     """P'(theta) = <J(theta), F> = -tau(theta), the generalised force of meq, in N m."""
     return np.sum(geometry.moment_arms(theta) * np.asarray(tensions, dtype=float), axis=-1)
 
 
-def stiffness(geometry, theta, tensions):
+def stiffness(geometry: RigGeometry, theta: npt.ArrayLike,
+              tensions: npt.ArrayLike) -> FloatArray:
     """P''(theta) = <dJ/dtheta(theta), F>, the joint stiffness in N m / rad."""
     return np.sum(
         geometry.moment_arm_derivatives(theta) * np.asarray(tensions, dtype=float), axis=-1)
 
 
-def commanded_tensions(geometry, theta_d, muscle1_tension, max_tension):
+def commanded_tensions(geometry: RigGeometry, theta_d: float, muscle1_tension: float,
+                       max_tension: float) -> FloatArray:
     """
     v(theta_d) as a setpoint the rig may be given, or InvalidParameter('theta_d').
 
@@ -217,7 +241,7 @@ def commanded_tensions(geometry, theta_d, muscle1_tension, max_tension):
     return forces
 
 
-def tensions_positive(tensions):
+def tensions_positive(tensions: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     """
     Return where both tensions (..., 2) are finite and positive: the muscles cannot push.
 
@@ -227,7 +251,7 @@ def tensions_positive(tensions):
     return np.all(np.isfinite(tensions) & (tensions > 0.0), axis=-1)
 
 
-def tensions_within(tensions, max_tension):
+def tensions_within(tensions: npt.ArrayLike, max_tension: float) -> npt.NDArray[np.bool_]:
     """Return where neither tension (..., 2) exceeds ``max_tension`` (N), shape (...)."""
     return np.all(np.asarray(tensions, dtype=float) <= max_tension, axis=-1)
 
@@ -236,6 +260,6 @@ def tensions_within(tensions, max_tension):
 STANDARD_GRAVITY = 9.80665
 
 
-def hanging_mass(tension):
+def hanging_mass(tension: npt.ArrayLike) -> FloatArray:
     """Return the mass (kg) whose weight is ``tension`` (N): F / g, g = 9.80665 m/s^2."""
     return np.asarray(tension, dtype=float) / STANDARD_GRAVITY

@@ -1,6 +1,7 @@
 """
 The stability monitor's rules, free of ROS: what a command is, what a run reports.
 
+- :func:`same_direction`: whether two tensions are one scaled, a ramp;
 - :func:`classify_command`: whether the latest theta_d and tensions are a
   new command to analyse, the one already analysed, the same one scaled
   (a ramp of the commander), or not yet a command at all (no target or no
@@ -17,11 +18,11 @@ The stability monitor's rules, free of ROS: what a command is, what a run report
 
 import collections
 import enum
-import math
 
-from musculo_ros.core.convergence import RunState
 from musculo_ros.core.model import potential_slope
+from musculo_ros.core.vocabulary import ExactVerdict, Level, RunState, text
 import numpy as np
+import numpy.typing as npt
 
 # Tensions closer than this (relative) to the last analysed ones are the same command.
 SAME_COMMAND = 1e-9
@@ -29,15 +30,6 @@ SAME_COMMAND = 1e-9
 BALANCED = 1e-6
 # Seconds of unbalanced commands before the monitor reports a mismatch.
 MISMATCH_PATIENCE = 2.0
-
-
-class Level(enum.IntEnum):
-    """diagnostic_msgs/DiagnosticStatus levels."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-    STALE = 3
 
 
 class CommandKind(enum.Enum):
@@ -57,6 +49,20 @@ def balanced(geometry, theta_d, tensions):
         return False
     scale = float(np.sum(tensions) * np.max(np.abs(geometry.moment_arms(theta_d))))
     return abs(float(potential_slope(geometry, theta_d, tensions))) <= BALANCED * scale
+
+
+def same_direction(tensions: npt.ArrayLike, reference: npt.ArrayLike) -> bool:
+    """
+    Return whether ``tensions`` are ``reference`` scaled by a positive factor: a ramp.
+
+    Each is normalised by its sum and the two compared to SAME_COMMAND
+    (relative); tensions that sum to zero or less have no direction.
+    """
+    tensions = np.asarray(tensions, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    total, reference_total = float(np.sum(tensions)), float(np.sum(reference))
+    return total > 0.0 and reference_total > 0.0 and bool(np.allclose(
+        tensions / total, reference / reference_total, rtol=SAME_COMMAND, atol=0.0))
 
 
 def classify_command(geometry, theta_d, tensions, analysed):
@@ -80,8 +86,7 @@ def classify_command(geometry, theta_d, tensions, analysed):
     last_tensions = np.asarray(last_tensions, dtype=float)
     if np.allclose(tensions, last_tensions, rtol=SAME_COMMAND, atol=0.0):
         return CommandKind.SAME
-    if np.allclose(tensions / np.sum(tensions), last_tensions / np.sum(last_tensions),
-                   rtol=SAME_COMMAND, atol=0.0):
+    if same_direction(tensions, last_tensions):
         return CommandKind.RESCALED
     return CommandKind.NEW
 
@@ -152,7 +157,7 @@ def level_and_message(tracker, mismatched=False, sources_error=None):
             'diverged' + ('' if tracker.consistent else ', contradicting the prediction'))
     if analysis is None or state is RunState.WAITING:
         return Level.OK, 'waiting for joint states and a command'
-    if analysis.exact_verdict == 'unstable':
+    if analysis.exact_verdict is ExactVerdict.UNSTABLE:
         return Level.ERROR, f'{state}; theta_d predicted unstable'
     if not tracker.consistent:
         return Level.ERROR, f'{state}, contradicting the prediction'
@@ -185,7 +190,7 @@ def status_values(tracker, session, mismatched=False, publishers=()):
         'theta': text(tracker.theta),
         'error': text(tracker.error),
         'theorem_holds': text(None if analysis is None else analysis.theorem.holds),
-        'exact_verdict': 'unknown' if analysis is None else analysis.exact_verdict,
+        'exact_verdict': 'unknown' if analysis is None else analysis.exact_verdict.value,
         'stiffness': text(None if analysis is None else analysis.stiffness),
         'settling_time': text(tracker.settling_time),
         'settling_from': tracker.settling_from.value,
@@ -211,16 +216,5 @@ def summary_line(analysis):
              else f'[{analysis.basin[0]:+.4f}, {analysis.basin[1]:+.4f}]')
     return (f'theta_d = {analysis.theta_d:.6f} rad, F = ({analysis.tensions[0]:.4f}, '
             f"{analysis.tensions[1]:.4f}) N: {theorem}; P''(theta_d) = "
-            f'{analysis.stiffness:+.5g} N m/rad ({analysis.exact_verdict}); '
+            f'{analysis.stiffness:+.5g} N m/rad ({analysis.exact_verdict.value}); '
             f'equilibria {equilibria} rad (s stable, u unstable); basin {basin} rad')
-
-
-def text(value):
-    """Return a status value as text: none, true/false, nan, or 9 significant digits."""
-    if value is None:
-        return 'none'
-    if isinstance(value, (bool, np.bool_)):
-        return 'true' if value else 'false'
-    if isinstance(value, float) and math.isnan(value):
-        return 'nan'
-    return f'{value:.9g}' if isinstance(value, float) else str(value)

@@ -1,6 +1,7 @@
 """The commander's setpoint schedule: a step, or a linear blend between setpoints."""
 
 import numpy as np
+import numpy.typing as npt
 
 
 class Ramp:
@@ -12,11 +13,13 @@ class Ramp:
     so that a ramp up from a limp rig never publishes a zero tension.
     """
 
-    def __init__(self, start, target, duration, lead=0.0):
+    def __init__(self, start: npt.ArrayLike, target: npt.ArrayLike, duration: float,
+                 lead: float = 0.0) -> None:
         self.start, self.target = np.asarray(start, float), np.asarray(target, float)
-        self.t_start, self.duration, self.lead = None, duration, lead
+        self.t_start: float | None = None
+        self.duration, self.lead = duration, lead
 
-    def at(self, t):
+    def at(self, t: float) -> npt.NDArray[np.float64]:
         if self.t_start is None:
             self.t_start = t - self.lead
         if self.duration <= 0.0:

@@ -39,7 +39,19 @@ vectorised over theta. No ROS, no matplotlib.
 
 from dataclasses import dataclass
 
+from musculo_ros.core.model import FloatArray, RigGeometry
 import numpy as np
+import numpy.typing as npt
+
+# With no link length given, the link is drawn this many times the farther
+# insertion's distance r_i along it: L_1 enters no q_ij (a drawing choice,
+# shared by the figures, the URDF and the live view).
+LINK_LENGTH_FACTOR = 1.5
+
+
+def drawn_link_length(geometry: RigGeometry) -> float:
+    """Return the length (m) the link L_1 is drawn with: LINK_LENGTH_FACTOR times max r_i."""
+    return LINK_LENGTH_FACTOR * max(geometry.r1, geometry.r2)
 
 
 @dataclass(frozen=True)
@@ -65,33 +77,33 @@ class RigLayout:
     base_feet: np.ndarray
     link_feet: np.ndarray
 
-    def muscle_path(self, muscle):
+    def muscle_path(self, muscle: int) -> FloatArray:
         """Return P_i1, P_i2, P_i3 of muscle ``muscle`` (1 or 2), shape (..., 3, 2)."""
         if muscle not in (1, 2):
             raise ValueError(f'muscle must be 1 or 2, got {muscle!r}')
         return self.routing_points[..., muscle - 1, :, :]
 
-    def segment_vectors(self):
+    def segment_vectors(self) -> FloatArray:
         """Return P_i(j+1) - P_ij in the order of model.SEGMENTS, shape (..., 4, 2)."""
         points = self.routing_points
         pieces = points[..., :, 1:, :] - points[..., :, :-1, :]  # (..., 2 muscles, 2, 2)
         return pieces.reshape(pieces.shape[:-3] + (4, 2))
 
-    def segment_lengths(self):
+    def segment_lengths(self) -> FloatArray:
         """Return the drawn lengths |P_ij P_i(j+1)| in metres, shape (..., 4)."""
         vectors = self.segment_vectors()
         return np.hypot(vectors[..., 0], vectors[..., 1])
 
-    def link_end(self, link_length):
+    def link_end(self, link_length: float) -> FloatArray:
         """Return the tip of a link of length ``link_length`` (m), ``L_1 e``, shape (..., 2)."""
         return float(link_length) * self.link_direction
 
-    def virtual_link_ends(self):
+    def virtual_link_ends(self) -> FloatArray:
         """Return P12 and P22, the ends of the virtual links ell_1, ell_2, shape (..., 2, 2)."""
         return self.routing_points[..., :, 1, :]
 
 
-def rig_layout(geometry, theta):
+def rig_layout(geometry: RigGeometry, theta: npt.ArrayLike) -> RigLayout:
     """
     Lay the rig of ``geometry`` (a ``RigGeometry``) out at ``theta`` (rad, any shape).
 

@@ -27,6 +27,7 @@ import math
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import (internal_force, potential, potential_slope, SEGMENTS,
                                     stiffness, tensions_positive)
+from musculo_ros.core.vocabulary import EquilibriumKind, ExactVerdict
 import numpy as np
 from scipy.optimize import brentq
 
@@ -245,16 +246,17 @@ def linearise(inertia, viscosity, stiffness_value):
 
 def verdict(stiffness_value, tensions, geometry):
     """
-    'asymptotically_stable' if P'' > 0, 'unstable' if P'' < 0, else 'degenerate'.
+    Return the :class:`ExactVerdict`: asymptotically stable if P'' > 0, unstable if < 0.
 
-    "Zero" is relative to the scale |F| L0 of the stiffness.
+    Degenerate otherwise: "zero" is relative to the scale |F| L0 of the
+    stiffness.
     """
     scale = 1e-12 * float(np.sum(np.abs(tensions))) * geometry.L0
     if stiffness_value > scale:
-        return 'asymptotically_stable'
+        return ExactVerdict.ASYMPTOTICALLY_STABLE
     if stiffness_value < -scale:
-        return 'unstable'
-    return 'degenerate'
+        return ExactVerdict.UNSTABLE
+    return ExactVerdict.DEGENERATE
 
 
 @dataclass
@@ -263,11 +265,11 @@ class Equilibrium:
 
     theta: float
     stable: bool
-    kind: str  # 'interior' (<J, F> = 0) or 'joint_limit' (resting on the penalty)
+    kind: EquilibriumKind  # interior (<J, F> = 0) or joint_limit (resting on the penalty)
     stiffness: float
 
     def as_dict(self):
-        return {'theta': self.theta, 'stable': self.stable, 'kind': self.kind,
+        return {'theta': self.theta, 'stable': self.stable, 'kind': self.kind.value,
                 'stiffness': self.stiffness}
 
 
@@ -279,7 +281,7 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
     [theta_min, theta_max], stable where P'' > 0. Where F pushes the
     link into a joint limit and ``penalty_epsilon`` is given, the
     penalised equation eq:peq also rests against that limit, just beyond
-    it; that rest point is returned with kind 'joint_limit' (always
+    it; that rest point is returned with kind JOINT_LIMIT (always
     stable: the penalty stiffness 1/epsilon dominates).
     """
     tensions = np.asarray(tensions, dtype=float)
@@ -302,18 +304,18 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
     found = []
     for root in roots:
         k_value = float(stiffness(geometry, root, tensions))
-        found.append(Equilibrium(root, k_value > 0.0, 'interior', k_value))
+        found.append(Equilibrium(root, k_value > 0.0, EquilibriumKind.INTERIOR, k_value))
     if penalty_epsilon is not None:
         if values[-1] < 0.0:
             rest = brentq(lambda t: slope(t) + (t - theta_max) / penalty_epsilon,
                           theta_max, theta_max + penalty_epsilon * abs(values[-1]) * 2 + 1e-9)
-            found.append(Equilibrium(rest, True, 'joint_limit',
+            found.append(Equilibrium(rest, True, EquilibriumKind.JOINT_LIMIT,
                                      float(stiffness(geometry, rest, tensions))
                                      + 1.0 / penalty_epsilon))
         if values[0] > 0.0:
             rest = brentq(lambda t: slope(t) - (theta_min - t) / penalty_epsilon,
                           theta_min - penalty_epsilon * abs(values[0]) * 2 - 1e-9, theta_min)
-            found.append(Equilibrium(rest, True, 'joint_limit',
+            found.append(Equilibrium(rest, True, EquilibriumKind.JOINT_LIMIT,
                                      float(stiffness(geometry, rest, tensions))
                                      + 1.0 / penalty_epsilon))
     found.sort(key=lambda e: e.theta)
@@ -335,7 +337,7 @@ def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
     lo, hi = theta_min, theta_max
     heights = []
     for eq in found_equilibria:
-        if eq.kind != 'interior' or eq.stable:
+        if eq.kind is not EquilibriumKind.INTERIOR or eq.stable:
             continue
         if eq.theta < theta_d and eq.theta > lo:
             lo = eq.theta
@@ -419,7 +421,7 @@ class StabilityAnalysis:
     theorem: TheoremCheck
     stiffness: float
     slope_at_target: float
-    exact_verdict: str
+    exact_verdict: ExactVerdict
     linearisation: Linearisation
     equilibria: list
     basin: tuple
@@ -437,7 +439,7 @@ class StabilityAnalysis:
             'exact': {
                 'stiffness': self.stiffness,
                 'slope_at_target': self.slope_at_target,
-                'verdict': self.exact_verdict,
+                'verdict': self.exact_verdict.value,
                 **{k: v for k, v in self.linearisation.as_dict().items() if k != 'stiffness'},
                 'stable_intervals': [list(iv) for iv in self.stable_intervals],
                 'theorem_coverage': _finite_or_none(self.theorem_coverage),
@@ -468,7 +470,7 @@ def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
     found = equilibria(geometry, tensions, dynamics.theta_min, dynamics.theta_max,
                        dynamics.penalty_epsilon)
     exact = verdict(k_value, tensions, geometry)
-    if exact == 'asymptotically_stable':
+    if exact is ExactVerdict.ASYMPTOTICALLY_STABLE:
         basin_interval, margin = basin(geometry, theta_d, tensions, dynamics.theta_min,
                                        dynamics.theta_max, found)
     else:

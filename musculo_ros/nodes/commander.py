@@ -21,11 +21,12 @@ With ``actuators`` they drive the rig's actuators.
 
 import sys
 
-from musculo_ros.core.config import COMMANDER_PARAMETERS, config_from_parameters, RIG_PARAMETERS
+from musculo_ros.core.config import config_from_parameters, RIG_PARAMETERS
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions, hanging_mass
-from musculo_ros.core.monitor_rules import Level
+from musculo_ros.core.node_parameters import COMMANDER_PARAMETERS
 from musculo_ros.core.ramp import Ramp
+from musculo_ros.core.vocabulary import Level
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run, updated_values
 import numpy as np

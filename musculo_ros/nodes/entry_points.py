@@ -39,6 +39,16 @@ def closed_loop_demo():
     return _run_tool('musculo_ros.tools.closed_loop_demo')
 
 
+def rig_description():
+    """``ros2 run musculo_ros rig_description``."""
+    return _run_tool('musculo_ros.tools.rig_description')
+
+
+def design_sweep():
+    """``ros2 run musculo_ros design_sweep``."""
+    return _run_tool('musculo_ros.tools.design_sweep')
+
+
 def stability_map():
     """``ros2 run musculo_ros stability_map``."""
     return _run_tool('musculo_ros.tools.stability_map')
@@ -62,6 +72,11 @@ def encoder_driver():
 def recorder():
     """``ros2 run musculo_ros recorder``."""
     return _run('musculo_ros.nodes.recorder')
+
+
+def rig_view():
+    """``ros2 run musculo_ros rig_view``."""
+    return _run('musculo_ros.nodes.rig_view')
 
 
 def sim_rig():

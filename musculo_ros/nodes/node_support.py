@@ -16,9 +16,10 @@ import difflib
 import re
 import sys
 
-from musculo_ros.core.config import (ALL_PARAMETERS, check_value, config_from_parameters,
-                                     load_parameter_file, range_text, RIG_PARAMETERS)
+from musculo_ros.core.config import (check_value, config_from_parameters, load_parameter_file,
+                                     range_text, RIG_PARAMETERS)
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import ALL_PARAMETERS
 from musculo_ros.nodes import shutdown
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
@@ -185,7 +186,9 @@ def run(node_class, args=None):
         rclpy.try_shutdown()
         shutdown.finished()
         return 2
-    executor = SingleThreadedExecutor()
+    # A node may ask for another executor: rclpy's EventsExecutor costs rig_view far
+    # less CPU at 1 kHz input, and its timers wake sim_rig on time under load.
+    executor = getattr(node_class, 'executor_class', SingleThreadedExecutor)()
     executor.add_node(node)
     try:
         # A node may also end itself (the recorder, when its bag cannot be written).

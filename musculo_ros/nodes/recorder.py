@@ -21,7 +21,7 @@ Its status ``musculo_ros/recorder`` on ``/diagnostics`` (every
 1 / ``diagnostic_rate`` s of wall time) names the bag and counts the messages
 recorded per topic (``messages /joint_states``), and those that have
 reached the file (``on file /joint_states``, at most
-:data:`musculo_ros.core.recording.FLUSH_PERIOD` behind: what a SIGKILL
+:data:`musculo_ros.bag.writer.FLUSH_PERIOD` behind: what a SIGKILL
 leaves): that a recording has started, and what it holds so far, is
 visible to the experimenter and to a harness that must not begin a run
 before the recorder hears it.
@@ -38,26 +38,26 @@ holds per topic: all within the forced-exit grace every node keeps
 (:data:`musculo_ros.nodes.shutdown.GRACE`). Closing takes little time
 whatever the length of the bag: an mcap bag writes its last chunk and its
 summary, a sqlite3 bag commits what came since its last commit, one
-:data:`musculo_ros.core.recording.FLUSH_PERIOD` at most.
+:data:`musculo_ros.bag.writer.FLUSH_PERIOD` at most.
 """
 
 import importlib
 import sys
 import time
 
-from musculo_ros.core.config import RECORDER_PARAMETERS
+from musculo_ros.bag.format import Storage
+from musculo_ros.bag.writer import BagWriter, default_output, FLUSH_PERIOD
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.monitor_rules import Level
-from musculo_ros.core.recording import BagWriter, default_output, FLUSH_PERIOD, qos_time
-from musculo_ros.core.recording import refuses
-from musculo_ros.core.recording import requested_qos, Storage
+from musculo_ros.core.node_parameters import RECORDER_PARAMETERS
+from musculo_ros.core.recording import Durability, History, Liveliness, Qos, refuses
+from musculo_ros.core.recording import Reliability, requested_qos
+from musculo_ros.core.vocabulary import Level
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_parameters, run
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 
 # Queue depth of every subscription: a stalled recorder keeps up to this many.
 RECORD_DEPTH = 1000
@@ -69,20 +69,21 @@ QUIET_TIME = 0.1
 
 
 def offered_qos(profile):
-    """Return an rclpy QoS profile (of a discovered publisher) as a rosbag2 QoS."""
-    return Qos(QosHistory(int(profile.history)), profile.depth,
-               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
-               qos_time(profile.deadline.nanoseconds), qos_time(profile.lifespan.nanoseconds),
-               QosLiveliness(int(profile.liveliness)),
-               qos_time(profile.liveliness_lease_duration.nanoseconds),
+    """Return an rclpy QoS profile (of a discovered publisher) as the recorder's QoS."""
+    # rclpy's policies carry rmw's numbers, as the core's enumerations do.
+    return Qos(History(int(profile.history)), profile.depth,
+               Reliability(int(profile.reliability)), Durability(int(profile.durability)),
+               profile.deadline.nanoseconds, profile.lifespan.nanoseconds,
+               Liveliness(int(profile.liveliness)),
+               profile.liveliness_lease_duration.nanoseconds,
                profile.avoid_ros_namespace_conventions)
 
 
 def subscription_profile(request):
-    """Return a rosbag2 QoS request as the rclpy profile to subscribe with."""
+    """Return the recorder's QoS request as the rclpy profile to subscribe with."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=request.depth,
-                      reliability=ReliabilityPolicy(request.reliability.value),
-                      durability=DurabilityPolicy(request.durability.value))
+                      reliability=ReliabilityPolicy(int(request.reliability)),
+                      durability=DurabilityPolicy(int(request.durability)))
 
 
 def type_name(message_class):

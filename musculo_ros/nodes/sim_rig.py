@@ -32,7 +32,11 @@ exactly that time, whatever the timer's jitter; a late tick publishes the
 samples it owes. The node wakes at most ``wake_rate`` times a wall second
 and publishes the samples due since the last wake-up in one burst (ten a
 wake-up at 1000 Hz and the default 100 Hz): a wake-up of the executor
-costs far more than a publish. On CAN it wakes for every frame instead,
+costs far more than a publish. A setpoint (or the release) wakes it too:
+it publishes at once the samples due, and wakes again when the first
+sample that shows the change is due, at most one sample period later,
+whatever the bursts (:class:`~musculo_ros.core.sim_schedule.SampleGrid`).
+On CAN it wakes for every frame instead,
 as a real encoder sends each on its own cycle. No callback integrates and
 publishes for longer than ``_TICK_BUDGET`` (beyond one step and one sample),
 nor publishes more than ``MAX_BURST`` samples, so the node always answers
@@ -51,14 +55,15 @@ import can
 from musculo_ros.can.bus import bus_options, open_bus
 from musculo_ros.can.cia406 import NMT_COB_ID, SDO_RX_BASE
 from musculo_ros.can.sim_encoder import SimulatedEncoder
-from musculo_ros.core.config import (CAN_PARAMETERS, ENCODER_PARAMETERS, MAX_BURST,
-                                     SIM_RIG_PARAMETERS, wake_plan)
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.encoder import EncoderScaling
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import CAN_PARAMETERS, ENCODER_PARAMETERS, SIM_RIG_PARAMETERS
+from musculo_ros.core.sim_schedule import SampleGrid, wake_plan
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
 from rclpy.clock import Clock, ClockType
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -85,6 +90,11 @@ class SimRig(Node):
     """Publishes the simulated joint state and listens for tensions."""
 
     executable = 'sim_rig'
+    # node_support.run spins it on rclpy's EventsExecutor: its timers, the
+    # one-shot that answers a setpoint above all, fire closer to their time on a
+    # loaded machine than on the SingleThreadedExecutor (p99 about 0.6 ms late
+    # against 3 ms, 2 cores at a load of 5), at a lower cost a wake-up.
+    executor_class = EventsExecutor
 
     def __init__(self, **options):
         # options (context, parameter_overrides, ...) are for in-process tests.
@@ -122,15 +132,21 @@ class SimRig(Node):
         self._clock_period = 1.0 / values['clock_rate']
         self._next_clock = -math.inf  # steady-clock s from which the next /clock may go
         topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
-        self._rate = values['rate']
-        self._next_sample = 0
+        self._grid = SampleGrid(values['rate'], self._rtf)
+        # The first samples that show a change, in order: each is published
+        # when it is due, by a wake-up of its own if the bursts' comes later.
+        self._awaited = collections.deque()
         self._published = None  # simulated time of the newest sample out
         self._lagged = 0.0  # simulated seconds the run was held back
         self._pending = collections.deque()  # (simulated time, tensions or RELEASE) to apply
         # The grid of /clock periods starts with the timer's schedule, so that the
         # wake-ups, always a little late on theirs, fall one to a period.
         self._clock_origin = time.monotonic()
-        self.create_timer(period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(period, self._tick, clock=steady)
+        # One-shot (cancelled in its callback), armed for the next awaited sample.
+        self._answer_timer = self.create_timer(period, self._answer, clock=steady,
+                                               autostart=False)
         self.get_logger().info(
             f'simulating eq:peq from theta = {config.theta0:.6f} rad at {values["rate"]:g} Hz, '
             f'real-time factor {self._rtf:g}{waking}'
@@ -175,6 +191,7 @@ class SimRig(Node):
         at_time = max(self.sim_time(), self._rig.time,
                       self._pending[-1][0] if self._pending else 0.0)
         self._pending.append((at_time, RELEASE))
+        self._changed(at_time)
         response.success = True
         response.message = f'released at t = {at_time:.6f} s (simulated)'
         self.get_logger().info(response.message)
@@ -201,10 +218,35 @@ class SimRig(Node):
         at_time = max(self.sim_time(), self._rig.time,
                       self._pending[-1][0] if self._pending else 0.0)
         self._pending.append((at_time, tensions))
-        self._catch_up(self.sim_time(), deadline=time.monotonic() + _TICK_BUDGET)
+        self._changed(at_time)
+
+    def _changed(self, at_time):
+        # Publish the samples due now (they show the old tensions), and wake
+        # for the first one that shows the change: a command is answered when
+        # its sample is due, not at the next burst.
+        self._awaited.append(self._grid.first_showing(at_time))
+        self._tick()
 
     def _tick(self):
         self._catch_up(self.sim_time(), deadline=time.monotonic() + _TICK_BUDGET)
+        if self._awaited:
+            self._arm_answer()
+
+    def _answer(self):
+        self._answer_timer.cancel()
+        self._tick()
+
+    def _arm_answer(self):
+        now = self.sim_time()
+        while self._awaited:
+            wait = self._grid.answer_wait(self._awaited[0], now)
+            if wait is not None:
+                # Never a period of 0 (the timer would fire on every spin).
+                self._answer_timer.timer_period_ns = max(1, math.ceil(wait * 1e9))
+                self._answer_timer.reset()
+                return
+            self._awaited.popleft()  # out already
+        self._answer_timer.cancel()
 
     def _catch_up(self, now, deadline):
         # Publish every sample of the k / rate grid up to now: a late tick
@@ -213,9 +255,8 @@ class SimRig(Node):
         # has passed: publishing takes time too (at rest the integrator needs no
         # step, and so never looks at the deadline), every burst fits the
         # subscribers' queues, and the node goes on answering.
-        due = min(math.floor(now * self._rate + 1e-9), self._next_sample + MAX_BURST - 1)
-        while self._next_sample <= due:
-            sample_time = self._next_sample / self._rate
+        for sample in self._grid.due(now):
+            sample_time = self._grid.time_of(sample)
             # Every change due by this sample, in order: several setpoints may
             # arrive between two samples.
             while self._pending and self._pending[0][0] <= sample_time:
@@ -233,11 +274,11 @@ class SimRig(Node):
             if state is None:
                 break
             self._publish_sample(sample_time, *state)
-            self._next_sample += 1
+            self._grid.sent(sample)
             if time.monotonic() > deadline:
                 break
         self._publish_clock()
-        lag = now - self._next_sample / self._rate
+        lag = self._grid.lag(now)
         if lag > MAX_LAG * self._rtf:
             # Too far behind to catch up in a burst (a stiff contact, a loaded
             # machine): slow the simulation down rather than skip samples or

@@ -3,28 +3,30 @@ The wire contract: every topic's name and QoS, and every message built and parse
 
 One place for what crosses the wire, so that the nodes that write a
 message and the nodes (and tools) that read it agree on its form. No node
-builds or parses one of these messages by hand. A parser returns plain
-values or raises ``ValueError`` whose text names the offending field, so
-that the node can drop the message with one throttled warning and go on.
+builds or parses one of these messages by hand. The names and the parsers
+are :mod:`musculo_ros.core.wire`'s (ROS-free and duck-typed, so that the bag
+reader holds a recorded message to the same rules), re-exported here beside
+the rclpy types, the QoS and the builders. A parser returns plain values or
+raises ``ValueError`` whose text names the offending field, so that the node
+can drop the message with one throttled warning and go on.
 """
 
 import math
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from musculo_ros.core.convergence import JointSample
+from musculo_ros.core import wire
+from musculo_ros.core.wire import CLOCK, COMMANDER_STATUS_NAME, DIAGNOSTICS  # noqa: F401
+from musculo_ros.core.wire import ENCODER_STATUS_NAME, HARDWARE_ID  # noqa: F401
+from musculo_ros.core.wire import JOINT_STATES, RECORDER_STATUS_NAME, STATUS_NAME  # noqa: F401
+from musculo_ros.core.wire import parse_joint_state, parse_setpoint, parse_theta_d  # noqa: F401
+from musculo_ros.core.wire import seconds, stamp_fields, TENSION_SETPOINTS, THETA_D  # noqa: F401
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 # --- topics and their QoS ----------------------------------------------------
-
-JOINT_STATES = 'joint_states'
-TENSION_SETPOINTS = 'tension_setpoints'
-THETA_D = 'theta_d'
-DIAGNOSTICS = 'diagnostics'
-CLOCK = 'clock'
 
 # Joint states are kept this deep, sender and receiver: the monitor times a
 # step from the first sample that shows it, and a node busy analysing a new
@@ -81,13 +83,6 @@ def subscription(node, topic, callback):
     return node.create_subscription(message_type, topic, callback, qos)
 
 
-# The statuses in /diagnostics: the monitor's, the encoder driver's, the commander's.
-STATUS_NAME = 'musculo_ros/stability'
-ENCODER_STATUS_NAME = 'musculo_ros/encoder'
-COMMANDER_STATUS_NAME = 'musculo_ros/commander'
-RECORDER_STATUS_NAME = 'musculo_ros/recorder'
-HARDWARE_ID = 'musculo_ros_rig'
-
 # At most one warning about dropped messages per this many seconds.
 WARN_THROTTLE = 1.0
 
@@ -96,18 +91,8 @@ WARN_THROTTLE = 1.0
 
 def stamp(seconds_):
     """Return a builtin_interfaces/Time for ``seconds_`` (>= 0)."""
-    sec, nanosec = _stamp_fields(seconds_)
+    sec, nanosec = stamp_fields(seconds_)
     return Time(sec=sec, nanosec=nanosec)
-
-
-def _stamp_fields(seconds_):
-    whole = math.floor(seconds_)
-    return int(whole), min(int(round((seconds_ - whole) * 1e9)), 999999999)
-
-
-def seconds(time_message):
-    """Return a builtin_interfaces/Time as float seconds."""
-    return time_message.sec + 1e-9 * time_message.nanosec
 
 
 def clock_message(seconds_):
@@ -152,38 +137,12 @@ class JointStateRefill:
 
     def fill(self, t, theta, omega, effort=None):
         """Return the message with stamp t (s), position rad, velocity rad/s, effort N m."""
-        self._stamp.sec, self._stamp.nanosec = _stamp_fields(t)
+        self._stamp.sec, self._stamp.nanosec = stamp_fields(t)
         self._position[0] = theta
         self._velocity[0] = omega
         if self._effort is not None:
             self._effort[0] = effort
         return self._message
-
-
-def parse_joint_state(message, joint_name):
-    """
-    Return the :class:`JointSample` of ``joint_name`` in a JointState.
-
-    Position and velocity are required and must be finite; effort is
-    optional (None where the sender gives none, as an encoder does).
-    """
-    names = list(message.name)
-    if joint_name not in names:
-        raise ValueError(f'name: no joint {joint_name!r} in {names}')
-    index = names.index(joint_name)
-    values = {}
-    for field in ('position', 'velocity'):
-        array = getattr(message, field)
-        if len(array) <= index:
-            raise ValueError(f'{field}: {len(array)} values, none for joint {joint_name!r}')
-        values[field] = float(array[index])
-        if not math.isfinite(values[field]):
-            raise ValueError(f'{field}[{index}]: must be finite, got {values[field]}')
-    effort = float(message.effort[index]) if len(message.effort) > index else None
-    if effort is not None and not math.isfinite(effort):
-        effort = None  # an effort the sender could not measure tells nothing
-    return JointSample(seconds(message.header.stamp), values['position'], values['velocity'],
-                       effort)
 
 
 # --- /tension_setpoints --------------------------------------------------------
@@ -196,34 +155,11 @@ def setpoint_message(tensions):
     return message
 
 
-def parse_setpoint(message, max_tension=math.inf):
-    """Return the tensions [F1, F2] (N) of a setpoint, or raise ValueError naming the field."""
-    data = list(message.data)
-    if len(data) != 2:
-        raise ValueError(f'data: expected 2 tensions [F1, F2] in N, got {len(data)} values')
-    for index, value in enumerate(data):
-        if not math.isfinite(value):
-            raise ValueError(f'data[{index}]: tension must be finite, got {value}')
-        if value < 0.0:
-            raise ValueError(f'data[{index}]: a muscle cannot push, got {value} N')
-        if value > max_tension:
-            raise ValueError(f'data[{index}]: {value:g} N exceeds control.max_tension '
-                             f'({max_tension:g} N)')
-    return data
-
-
 # --- /theta_d ------------------------------------------------------------------
 
 def theta_d_message(theta_d):
     """Return the ``/theta_d`` message for a target angle in rad."""
     return Float64(data=float(theta_d))
-
-
-def parse_theta_d(message):
-    """Return the target angle (rad) of a ``/theta_d`` message."""
-    if not math.isfinite(message.data):
-        raise ValueError(f'data: theta_d must be finite, got {message.data}')
-    return float(message.data)
 
 
 # --- /diagnostics --------------------------------------------------------------
@@ -240,12 +176,11 @@ def diagnostics_message(header_stamp, level, text, values, name=STATUS_NAME):
 
 
 def parse_statuses(array, name=STATUS_NAME):
-    """Return ``(level, message, {key: value})`` of each status called ``name``."""
-    found = []
-    for status in array.status:
-        if status.name != name:
-            continue
-        level = status.level
-        level = int.from_bytes(level, 'little') if isinstance(level, bytes) else int(level)
-        found.append((level, status.message, {kv.key: kv.value for kv in status.values}))
-    return found
+    """
+    Return ``(level, message, {key: value})`` of each status called ``name``.
+
+    :func:`musculo_ros.core.wire.parse_statuses` for a node or harness on
+    the live graph, which has no receive time to give them.
+    """
+    return [(status.level, status.message, status.values)
+            for status in wire.parse_statuses(array, math.nan, name)]

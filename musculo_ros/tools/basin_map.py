@@ -8,10 +8,11 @@
 Simulates the penalised equation eq:peq from an N x M grid of initial
 states (theta over the joint range, omega in [-omega_max, omega_max])
 under the tensions the commander would apply, and classifies where each
-trajectory ends (:mod:`musculo_ros.core.basin`). The figure shows the
-classes in the phase plane, with the monitor's energy estimate of the
+trajectory ends, by the monitor's own rule
+(:func:`musculo_ros.core.basin_rules.resting_place`). The figure shows the
+places in the phase plane, with the monitor's energy estimate of the
 basin drawn over them and theta_d and the equilibria marked; ``--json``
-prints the count of each class and ``fraction``, the share of the grid
+prints the count of each place and ``fraction``, the share of the grid
 that reaches theta_d. Exit status 0, or 2 with one line on bad input
 (``--out`` is checked before the simulation starts).
 
@@ -36,12 +37,14 @@ import math
 import sys
 import time
 
-from musculo_ros.core.basin import basin_grid, EndClass, energy_estimate
+from musculo_ros.core.basin import basin_grid, CODES, PLACES
+from musculo_ros.core.basin_rules import below_barrier
 from musculo_ros.core.config import config_from_file
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import commanded_tensions
 from musculo_ros.core.penalty_limit import epsilon_study
 from musculo_ros.core.stability import analyse
+from musculo_ros.core.vocabulary import RestingPlace
 from musculo_ros.tools.arguments import OneLineParser
 from musculo_ros.tools.output_files import check_output_file, json_text, write_atomically
 from musculo_ros.tools.progress import progress_bar
@@ -55,11 +58,14 @@ import numpy as np
 MAX_WORK = 1e7
 
 PROG = 'basin_map'
-_COLOURS = {EndClass.THETA_D: '#4c9f70', EndClass.OTHER_EQUILIBRIUM: '#e0a458',
-            EndClass.JOINT_LIMIT: '#c8553d', EndClass.NOT_SETTLED: '#bdbdbd'}
-_LABELS = {EndClass.THETA_D: r'reaches $\theta_d$', EndClass.OTHER_EQUILIBRIUM:
-           'another equilibrium', EndClass.JOINT_LIMIT: 'a joint limit',
-           EndClass.NOT_SETTLED: 'not settled'}
+_COLOURS = {RestingPlace.THETA_D: '#4c9f70', RestingPlace.EQUILIBRIUM: '#e0a458',
+            RestingPlace.JOINT_LIMIT: '#c8553d', RestingPlace.MOVING: '#bdbdbd',
+            RestingPlace.ELSEWHERE: '#8e8cc2', RestingPlace.UNKNOWN: '#303030'}
+_LABELS = {RestingPlace.THETA_D: r'reaches $\theta_d$',
+           RestingPlace.EQUILIBRIUM: 'another equilibrium',
+           RestingPlace.JOINT_LIMIT: 'a joint limit', RestingPlace.MOVING: 'still moving',
+           RestingPlace.ELSEWHERE: 'at rest at no equilibrium',
+           RestingPlace.UNKNOWN: 'not known (NaN)'}
 
 
 def build_parser():
@@ -185,17 +191,19 @@ def draw(config, analysis, result, path):
     from matplotlib.patches import Patch
     import matplotlib.pyplot as plt
 
-    order = list(EndClass)
-    colours = ListedColormap([_COLOURS[c] for c in order])
-    norm = BoundaryNorm(np.arange(len(order) + 1) - 0.5, len(order))
+    colours = ListedColormap([_COLOURS[place] for place in PLACES])
+    norm = BoundaryNorm(np.arange(len(PLACES) + 1) - 0.5, len(PLACES))
     figure, axes = plt.subplots(figsize=(6.4, 4.4), dpi=150, layout='constrained')
     axes.pcolormesh(result.theta, result.omega, result.classes, cmap=colours, norm=norm,
                     shading='nearest', rasterized=True)
     theta_grid, omega_grid = np.meshgrid(np.linspace(result.theta[0], result.theta[-1], 400),
                                          np.linspace(result.omega[0], result.omega[-1], 400))
-    estimate = energy_estimate(analysis, config.geometry, config.dynamics, theta_grid,
-                               omega_grid)
-    handles = [Patch(color=_COLOURS[c], label=_LABELS[c]) for c in order]
+    estimate = below_barrier(analysis, config.geometry, config.dynamics, theta_grid,
+                             omega_grid)
+    # Every place has its entry but UNKNOWN (a NaN end state), which is rare.
+    handles = [Patch(color=_COLOURS[place], label=_LABELS[place]) for place in PLACES
+               if place is not RestingPlace.UNKNOWN
+               or np.any(result.classes == CODES[place])]
     if estimate.all():
         handles.append(plt.Line2D([], [], color='none', label='energy estimate: all of it'))
     elif estimate.any():

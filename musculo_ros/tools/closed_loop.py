@@ -313,8 +313,12 @@ def run_case(observer, params_file, real_time_factor=5.0, rate=100.0, timeout=60
             processes.append(NodeProcess('commander', ros_arguments(params_file,
                                                                     use_sim_time=True),
                                          log_dir))
-            finished = observer.spin_until(lambda: observer.state() in VERDICTS, timeout,
-                                           interrupted)
+            # A bag must hold the command: a run that ends fast (rig stable: 0.5 s of
+            # wall time) can end before the recorder has matched the commander.
+            finished = observer.spin_until(
+                lambda: observer.state() in VERDICTS
+                and (recorder is None or observer.recorded(topics.TENSION_SETPOINTS) > 0),
+                timeout, interrupted)
     finally:
         exit_codes = [p.stop() for p in processes]
         _stop_recorder_last(observer, recorder, processes, exit_codes)

@@ -25,12 +25,15 @@ import signal
 import sys
 
 from ament_index_python.packages import get_package_share_directory
-from musculo_ros.core.config import config_from_file, SIM_RIG_PARAMETERS
+from musculo_ros.core.config import config_from_file
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS
 from musculo_ros.tools.arguments import OneLineParser
 
 CASES = ('paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')
 _SPECS = {spec.name: spec for spec in SIM_RIG_PARAMETERS}
+# The Foxglove app's default WebSocket port.
+VIEW_PORT = 8765
 
 
 def build_parser():
@@ -45,6 +48,10 @@ def build_parser():
     parser.add_argument('--bags', metavar='DIR', default=None,
                         help='record each case into the bag DIR/<case> and analyse it '
                              '(DIR must not hold bags of those names)')
+    parser.add_argument('--view', nargs='?', type=int, const=VIEW_PORT, default=None,
+                        metavar='PORT',
+                        help='run rig_view with each case and serve it to the Foxglove app on '
+                             f'ws://127.0.0.1:PORT (default {VIEW_PORT})')
     return parser
 
 
@@ -55,6 +62,8 @@ def check_arguments(args):
         if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
             raise InvalidParameter(option, f'must lie in [{spec.minimum:g}, {spec.maximum:g}], '
                                            f'got {value:g}')
+    if args.view is not None and not 1 <= args.view <= 65535:
+        raise InvalidParameter('--view', f'must be a TCP port in [1, 65535], got {args.view}')
     if not (math.isfinite(args.timeout) and args.timeout > 0.0):
         raise InvalidParameter('--timeout', f'must be a positive number of seconds, got '
                                             f'{args.timeout:g}')
@@ -118,8 +127,15 @@ def main(argv=None):
             if stop():
                 raise Interrupted()
             record = None if bags is None else bags / pathlib.Path(case).stem
-            result = run_case(observer, case, args.real_time_factor, args.rate, args.timeout,
-                              interrupted=stop, record=record)
+            # The view of each case draws that case's geometry: one rig_view per case.
+            view = None if args.view is None else start_view(case, args.view)
+            try:
+                result = run_case(observer, case, args.real_time_factor, args.rate,
+                                  args.timeout, interrupted=stop, record=record)
+            finally:
+                if view is not None and view.stop() != 0:
+                    print(f'{pathlib.Path(case).stem}: rig_view ended with status '
+                          f'{view.process.returncode} (log {view.log_path})', flush=True)
             print(format_result(pathlib.Path(case).stem, result), flush=True)
             failures += not passed(result)
     except Interrupted:
@@ -129,6 +145,15 @@ def main(argv=None):
         observer.destroy_node()
         rclpy.try_shutdown()
     return conclude(args.cases, bags, failures)
+
+
+def start_view(case, port):
+    """Start ``rig_view`` on ``case`` with its Foxglove server on ``port``; return its process."""
+    from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
+    view = NodeProcess('rig_view', ros_arguments(case, foxglove=True, foxglove_port=port))
+    print(f'{pathlib.Path(case).stem}: live view for Foxglove on ws://127.0.0.1:{port} '
+          f'(rig_view log {view.log_path})', flush=True)
+    return view
 
 
 def conclude(cases, bags, failures):
@@ -152,9 +177,11 @@ def analyse_bags(cases, bags):
 
     The figures of case ``c`` go into ``bags/c-figures``. A bag that
     cannot be analysed is a failure of the demo: the recording is part of
-    the job.
+    the job; so is a bag whose replay does not say what the live monitor
+    said (its statuses in the same bag), or that holds no status of it.
     """
-    from musculo_ros.tools.analyze_bag import analyse_bag, format_table, write_outputs
+    from musculo_ros.tools.analyze_bag import (analyse_bag, format_table, live_line,
+                                               write_outputs)
     analyses, labels, written, failures = [], [], [], 0
     for case in cases:
         name = pathlib.Path(case).stem
@@ -167,6 +194,12 @@ def analyse_bags(cases, bags):
             continue
         analyses.append(analysis)
         labels.append(name)
+        # The proof by the recording: replayed, the bag must say what the live monitor said.
+        if analysis.live is None or analysis.live_differences:
+            print(f'analyze_bag {bags / name}: the replay of the bag and the live monitor '
+                  f'disagree: {live_line(analysis)} ({analysis.replay.joint_states} joint '
+                  'states replayed)', flush=True)
+            failures += 1
     if analyses:
         print(f'\nthe recorded runs (analyze_bag {bags}/<case> --params-file <case>.yaml):')
         print(format_table(analyses, labels))

@@ -12,11 +12,13 @@ Three functions each write one PNG and return its path:
   theta_d that thm:sc guarantees (the left panels of fig:sim1, fig:sim2);
 * :func:`motion_figure`: theta(t) with theta_d, the joint limits and a
   model prediction if given (the right panels; fig:exp1);
+* :func:`overlay_figure`: theta(t) of several trials of one arrangement,
+  each with its model (``analyze_bag BAG BAG ...``);
 * :func:`rig_figure`: the rig to scale at theta_d and, lighter, at
   theta(0), from :mod:`musculo_ros.core.rig_layout` (fig:target_system).
 
 :func:`paper_case_figures` draws all three for a parameter file's case,
-theta(t) simulated from eq:peq with :class:`~musculo_ros.core.dynamics.PenalisedRig`;
+theta(t) simulated from eq:peq with :func:`musculo_ros.core.integration.simulate`;
 the command line above does that for one file (exit status 0, or 2 with
 one line on bad input; ``--json`` prints the paths and the end state).
 
@@ -41,12 +43,13 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from musculo_ros.core.config import config_from_file
-from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.integration import simulate, TensionSchedule
 from musculo_ros.core.model import commanded_tensions, potential
-from musculo_ros.core.rig_layout import rig_layout
+from musculo_ros.core.rig_layout import drawn_link_length, rig_layout
 from musculo_ros.core.stability import equilibria as find_equilibria
 from musculo_ros.core.stability import resolve_theta0, theorem_interval as guaranteed_interval
+from musculo_ros.core.vocabulary import EquilibriumKind
 from musculo_ros.tools.arguments import OneLineParser
 from musculo_ros.tools.output_files import write_atomically
 import numpy as np
@@ -59,9 +62,6 @@ RIG_SIZE_PX = (round(RIG_SIZE_IN[0] * DPI), round(RIG_SIZE_IN[1] * DPI))
 FONT_SIZE_PT = 8
 # The potential is drawn this share of the joint range beyond each limit.
 POTENTIAL_MARGIN = 0.1
-# With no link length given, the link is drawn this many times the farther
-# insertion's distance r_i along it: L_1 enters no q_ij (a drawing choice).
-LINK_LENGTH_FACTOR = 1.5
 
 _STYLE = {
     'font.size': FONT_SIZE_PT, 'axes.titlesize': FONT_SIZE_PT, 'axes.labelsize': FONT_SIZE_PT,
@@ -74,6 +74,10 @@ _MUSCLE_COLOURS = ('#1f5fa8', '#c0392b')
 _LIMIT_SHADE = '#d9d9d9'
 _THEOREM_SHADE = '#b9dfc3'
 _TARGET_COLOUR = '#2a7f3f'
+_MODEL_COLOUR = '#e07b00'
+# The trials of an overlay, in turn (matplotlib's tab10 without its green, theta_d's).
+_TRIAL_COLOURS = ('#1f77b4', '#d62728', '#9467bd', '#8c564b', '#e377c2', '#7f7f7f',
+                  '#bcbd22', '#17becf', '#ff7f0e')
 
 
 def _new_figure(size_in):
@@ -163,18 +167,19 @@ def _finish(figure, axes, handles, title, path):
 
 def _mark_equilibria(axes, geometry, theta_d, tensions, equilibria, low, high):
     styles = {
-        ('interior', True): {'marker': 'o', 'color': 'black', 'label': 'stable equilibrium'},
-        ('interior', False): {'marker': 'o', 'color': 'white',
-                              'label': 'unstable equilibrium'},
-        ('joint_limit', True): {'marker': 'v', 'color': 'black',
-                                'label': 'rest on a limit (eq:peq)'},
+        (EquilibriumKind.INTERIOR, True): {'marker': 'o', 'color': 'black',
+                                           'label': 'stable equilibrium'},
+        (EquilibriumKind.INTERIOR, False): {'marker': 'o', 'color': 'white',
+                                            'label': 'unstable equilibrium'},
+        (EquilibriumKind.JOINT_LIMIT, True): {'marker': 'v', 'color': 'black',
+                                              'label': 'rest on a limit (eq:peq)'},
     }
     shown = {}
     for equilibrium in equilibria:
         if not low <= equilibrium.theta <= high:
             continue
         key = (equilibrium.kind, bool(equilibrium.stable))
-        style = styles.get(key, styles[('interior', bool(equilibrium.stable))])
+        style = styles.get(key, styles[(EquilibriumKind.INTERIOR, bool(equilibrium.stable))])
         value = 1e3 * float(potential(geometry, equilibrium.theta, theta_d, tensions))
         shown[key], = axes.plot(equilibrium.theta, value, linestyle='none', markersize=5,
                                 markeredgecolor='black', markeredgewidth=0.8, zorder=5,
@@ -200,13 +205,8 @@ def motion_figure(path, t, theta, theta_d, theta_min, theta_max, model_t=None,
                                'give both or neither')
     if model_t is not None:
         model_t, model_theta = _curve('model_theta', model_t, model_theta)
-    lows = [theta_min, theta_d, float(theta.min())]
-    highs = [theta_max, theta_d, float(theta.max())]
-    if model_theta is not None:
-        lows.append(float(model_theta.min()))
-        highs.append(float(model_theta.max()))
-    pad = 0.08 * (max(highs) - min(lows))
-    low, high = min(lows) - pad, max(highs) + pad
+    low, high = _angle_range(theta_d, theta_min, theta_max,
+                             [theta] + ([model_theta] if model_theta is not None else []))
     with matplotlib.rc_context(_STYLE):
         figure = _new_figure(PLOT_SIZE_IN)
         axes = figure.add_subplot()
@@ -214,7 +214,7 @@ def motion_figure(path, t, theta, theta_d, theta_min, theta_max, model_t=None,
         axes.axhspan(theta_max, high, color=_LIMIT_SHADE, lw=0)
         handles = [axes.plot(t, theta, color='black', label=rf'$\theta(t)$ {label}')[0]]
         if model_t is not None:
-            handles.append(axes.plot(model_t, model_theta, color='#e07b00', ls=':', lw=1.4,
+            handles.append(axes.plot(model_t, model_theta, color=_MODEL_COLOUR, ls=':', lw=1.4,
                                      label='model')[0])
         handles.append(axes.axhline(theta_d, color=_TARGET_COLOUR, ls='--', zorder=1.5,
                                     label=r'$\theta_d$'))
@@ -225,6 +225,62 @@ def motion_figure(path, t, theta, theta_d, theta_min, theta_max, model_t=None,
         axes.set_ylabel(r'joint angle $\theta$ [rad]')
         _degrees_axis(axes, 'y')
         return _finish(figure, axes, handles, title, path)
+
+
+def overlay_figure(path, trials, theta_d, theta_min, theta_max, title=None):
+    """
+    Write theta(t) of several trials, each with its model, with theta_d and the limits.
+
+    ``trials`` are ``(label, t, theta, model_t, model_theta)`` each (s from
+    the trial's start, rad; the model both or neither None): one colour a
+    trial, the recorded angle solid, its model dotted over it. Returns the
+    path of the PNG (:data:`PLOT_SIZE_PX`).
+    """
+    _check_path(path)
+    _check_range(theta_min, theta_max)
+    if not trials:
+        raise InvalidParameter('trials', 'needs at least one trial to draw')
+    curves = []
+    for k, (label, t, theta, model_t, model_theta) in enumerate(trials):
+        name = f'trials[{k}]'
+        if (model_t is None) != (model_theta is None):
+            raise InvalidParameter(name, 'model_t and model_theta go together: '
+                                         'give both or neither')
+        model = None if model_t is None else _curve(f'{name} model_theta', model_t, model_theta)
+        curves.append((str(label), *_curve(name, t, theta), model))
+    low, high = _angle_range(theta_d, theta_min, theta_max, [c[2] for c in curves]
+                             + [c[3][1] for c in curves if c[3] is not None])
+    with matplotlib.rc_context(_STYLE):
+        figure = _new_figure(PLOT_SIZE_IN)
+        axes = figure.add_subplot()
+        axes.axhspan(low, theta_min, color=_LIMIT_SHADE, lw=0)
+        axes.axhspan(theta_max, high, color=_LIMIT_SHADE, lw=0)
+        handles = []
+        for k, (label, t, theta, model) in enumerate(curves):
+            colour = _TRIAL_COLOURS[k % len(_TRIAL_COLOURS)]
+            handles.append(axes.plot(t, theta, color=colour, label=label)[0])
+            if model is not None:
+                axes.plot(model[0], model[1], color=_MODEL_COLOUR, ls=':', lw=1.4,
+                          label=f'model of {label}')
+        if any(c[3] is not None for c in curves):
+            handles.append(Line2D([], [], color=_MODEL_COLOUR, ls=':', lw=1.4, label='model'))
+        handles.append(axes.axhline(theta_d, color=_TARGET_COLOUR, ls='--', zorder=1.5,
+                                    label=r'$\theta_d$'))
+        handles.append(Patch(color=_LIMIT_SHADE, label='outside joint range'))
+        axes.set_ylim(low, high)
+        axes.set_xlim(min(float(c[1][0]) for c in curves), max(float(c[1][-1]) for c in curves))
+        axes.set_xlabel(r'time $t$ [s] from the start')
+        axes.set_ylabel(r'joint angle $\theta$ [rad]')
+        _degrees_axis(axes, 'y')
+        return _finish(figure, axes, handles, title, path)
+
+
+def _angle_range(theta_d, theta_min, theta_max, curves):
+    """Return the (low, high) rad of a theta(t) plot: the curves, theta_d and the limits."""
+    lows = [theta_min, theta_d] + [float(np.min(c)) for c in curves]
+    highs = [theta_max, theta_d] + [float(np.max(c)) for c in curves]
+    pad = 0.08 * (max(highs) - min(lows))
+    return min(lows) - pad, max(highs) + pad
 
 
 def _curve(name, t, theta):
@@ -247,12 +303,12 @@ def rig_figure(path, geometry, theta_d, theta0, title=None, link_length=None):
     Base, link, virtual links, routing points P_ij and both muscle paths,
     positioned by :func:`musculo_ros.core.rig_layout.rig_layout`.
     ``link_length`` (m) is where the link is drawn to; by default
-    :data:`LINK_LENGTH_FACTOR` times the farther r_i. Returns the path of
+    :func:`musculo_ros.core.rig_layout.drawn_link_length`. Returns the path of
     the PNG (:data:`RIG_SIZE_PX`).
     """
     _check_path(path)
     if link_length is None:
-        link_length = LINK_LENGTH_FACTOR * max(geometry.r1, geometry.r2)
+        link_length = drawn_link_length(geometry)
     if not (math.isfinite(link_length) and link_length > 0.0):
         raise InvalidParameter('link_length', f'must be a positive length in m, got '
                                f'{link_length}')
@@ -333,19 +389,18 @@ def simulate_motion(config, tensions, t_end, sample_period):
     """
     Return ``(t, theta)`` of eq:peq from ``config``'s theta0, omega0 under constant ``tensions``.
 
-    Sampled every ``sample_period`` s from 0 to ``t_end`` s from the dense
-    output of :class:`~musculo_ros.core.dynamics.PenalisedRig` (the step
-    input of the paper: the tensions act from t = 0).
+    Sampled every ``sample_period`` s from 0 to ``t_end`` s by
+    :func:`musculo_ros.core.integration.simulate` (the step input of the
+    paper: the tensions act from t = 0).
     """
     if not (math.isfinite(t_end) and t_end > 0.0):
         raise InvalidParameter('t_end', f'must be a positive time in s, got {t_end}')
     if not (math.isfinite(sample_period) and 0.0 < sample_period <= t_end):
         raise InvalidParameter('sample_period', f'must lie in (0, t_end] s, got {sample_period}')
-    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, config.omega0)
-    rig.set_tensions(tensions, 0.0)
     times = np.linspace(0.0, t_end, int(round(t_end / sample_period)) + 1)
-    angles = np.array([rig.advance(t)[0] for t in times])
-    return times, angles
+    motion = simulate(config.geometry, config.dynamics, TensionSchedule.constant(tensions, 0.0),
+                      times, config.theta0, config.omega0)
+    return times, motion.theta[0]
 
 
 def paper_case_figures(out_dir, config, name='case', t_end=10.0, sample_period=1e-3):

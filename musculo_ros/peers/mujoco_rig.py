@@ -39,10 +39,19 @@ only there). The parts:
 - No gravity (the paper's model has none), no contacts.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 import math
+from typing import Any, TYPE_CHECKING
 
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.model import FloatArray, RigGeometry
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from musculo_ros.core.config import Dynamics
 
 # Integrators this module writes, by their MJCF names.
 INTEGRATORS = ('RK4', 'implicitfast', 'Euler', 'implicit')
@@ -53,16 +62,17 @@ EQUALITY_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 _UNBOUNDED_TORQUE = 1e10
 
 
-def _number(value):
+def _number(value: float) -> str:
     return repr(float(value))
 
 
-def _point(x, y):
+def _point(x: float, y: float) -> str:
     return f'{_number(x)} {_number(y)} 0'
 
 
-def rig_mjcf(geometry, dynamics, timestep, integrator='RK4', virtual_inertia_share=0.5,
-             equality_timeconst=None, equality_solimp=EQUALITY_SOLIMP):
+def rig_mjcf(geometry: RigGeometry, dynamics: Dynamics, timestep: float, integrator: str = 'RK4',
+             virtual_inertia_share: float = 0.5, equality_timeconst: float | None = None,
+             equality_solimp: Sequence[float] = EQUALITY_SOLIMP) -> str:
     """
     Return the MJCF document (a str) of the rig; see the module docstring.
 
@@ -91,7 +101,7 @@ def rig_mjcf(geometry, dynamics, timestep, integrator='RK4', virtual_inertia_sha
     eps = dynamics.penalty_epsilon
     solimp = ' '.join(_number(value) for value in equality_solimp)
 
-    def body_inertial(moment):
+    def body_inertial(moment: float) -> str:
         # A point mass would have no rotational inertia: the inertia is the
         # body's moment about the hinge axis z (the body frame sits on the joint).
         return (f'<inertial pos="0 0 0" mass="1" '
@@ -145,26 +155,27 @@ def rig_mjcf(geometry, dynamics, timestep, integrator='RK4', virtual_inertia_sha
 """
 
 
-def rig_model(geometry, dynamics, timestep, integrator='RK4', **options):
+def rig_model(geometry: RigGeometry, dynamics: Dynamics, timestep: float,
+              integrator: str = 'RK4', **options: Any) -> Any:
     """Return the compiled ``mujoco.MjModel`` of :func:`rig_mjcf` (same arguments)."""
     import mujoco  # only here: the rest of the package does without MuJoCo
     return mujoco.MjModel.from_xml_string(
         rig_mjcf(geometry, dynamics, timestep, integrator, **options))
 
 
-def controls(tensions):
+def controls(tensions: npt.ArrayLike) -> FloatArray:
     """Return the actuator controls for tensions ``(F1, F2)`` in N: ``(-F1, -F2, 0, 0)``."""
     tensions = np.asarray(tensions, dtype=float)
     return np.concatenate([-tensions, np.zeros(tensions.shape[:-1] + (2,))], axis=-1)
 
 
-def joint_positions(theta):
+def joint_positions(theta: npt.ArrayLike) -> FloatArray:
     """Return MuJoCo's ``qpos`` ``(phi, theta)`` with the virtual link on theta/2, (..., 2)."""
     theta = np.asarray(theta, dtype=float)
     return np.stack([theta / 2.0, theta], axis=-1)
 
 
-def joint_velocities(omega):
+def joint_velocities(omega: npt.ArrayLike) -> FloatArray:
     """Return MuJoCo's ``qvel`` ``(phi', theta')`` on the constraint, shape (..., 2)."""
     omega = np.asarray(omega, dtype=float)
     return np.stack([omega / 2.0, omega], axis=-1)

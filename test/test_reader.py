@@ -1,13 +1,19 @@
-"""Bags of a run, written and read with rosbags: both storages, and every bad bag."""
+"""The bag reader: a run read back from either storage, its statuses, and every bad bag."""
 
+from concurrent.futures import ThreadPoolExecutor
 import math
 import shutil
 import signal
 import sqlite3
 
 from conftest import DEADLINE
+from musculo_ros.bag.format import typestore
+from musculo_ros.bag.reader import read_run
+from musculo_ros.bag.synthetic import write_joint_bag
+from musculo_ros.bag.writer import BagWriter
+from musculo_ros.core import wire
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.tools.bags import read_run, write_joint_bag
+from musculo_ros.core.vocabulary import Level
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
 import pytest
@@ -25,21 +31,6 @@ def write(path, storage='mcap', **changes):
                  'setpoints': SETPOINTS, 'theta_d': TARGETS, 'storage': storage}
     arguments.update(changes)
     return write_joint_bag(path, **arguments)
-
-
-@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_a_written_bag_reads_back_as_written(tmp_path, storage):
-    recording = read_run(write(tmp_path / 'bag', storage))
-    assert recording.storage == storage
-    assert recording.joint_name == 'joint1'
-    assert np.allclose(recording.t, T, rtol=0.0, atol=1e-6)  # stamps to the nanosecond
-    assert np.array_equal(recording.theta, THETA)
-    assert np.array_equal(recording.omega, OMEGA)
-    assert np.array_equal(recording.effort, EFFORT)
-    assert np.allclose(recording.received, T, rtol=0.0, atol=1e-6)
-    assert np.array_equal(recording.setpoints, [f for _, f in SETPOINTS])
-    assert np.allclose(recording.setpoint_received, [at for at, _ in SETPOINTS], atol=1e-6)
-    assert recording.theta_d_values.tolist() == [0.2618]
 
 
 @pytest.mark.parametrize('storage,suffix', [('mcap', '.mcap'), ('sqlite3', '.db3')])
@@ -68,6 +59,97 @@ def test_setpoints_that_no_rig_would_take_are_left_out(tmp_path):
     assert recording.setpoints.tolist() == [[1.0, 2.0]]
 
 
+def test_targets_not_finite_are_left_out(tmp_path):
+    targets = [(T[1], math.nan), (T[2], 0.3), (T[3], math.inf)]
+    recording = read_run(write(tmp_path / 'bag', theta_d=targets))
+    assert recording.theta_d_values.tolist() == [0.3]
+    assert np.allclose(recording.theta_d_received, [T[2]], rtol=0.0, atol=1e-6)
+
+
+def test_joint_states_not_finite_are_kept_for_the_analysis_to_count(tmp_path):
+    theta, omega = THETA.copy(), OMEGA.copy()
+    theta[3], omega[7] = math.nan, math.inf
+    recording = read_run(write(tmp_path / 'bag', theta=theta, omega=omega))
+    assert len(recording.t) == len(T)
+    assert math.isnan(recording.theta[3]) and recording.omega[7] == math.inf
+    assert np.array_equal(np.isfinite(recording.theta), np.isfinite(theta))
+
+
+STATUSES = [
+    wire.Status(T[0] + 0.25, wire.STATUS_NAME, Level.OK, 'waiting', {'state': 'waiting'}),
+    wire.Status(T[0] + 0.25, wire.RECORDER_STATUS_NAME, Level.OK, 'recording: 10 messages',
+                {'output': 'bag', 'messages /joint_states': '10'}),
+    wire.Status(T[0] + 0.75, wire.STATUS_NAME, Level.WARN, 'converging; settling',
+                {'session': 's', 'run': 's/1', 'state': 'converging'}),
+]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_the_statuses_of_every_name_come_back_as_received(tmp_path, storage):
+    recording = read_run(write(tmp_path / 'bag', storage, statuses=STATUSES,
+                               received_offset=-2.0))
+    assert len(recording.statuses) == len(STATUSES)
+    for read, written in zip(recording.statuses, STATUSES):
+        # Stamped with the bag's receive time, to the nanosecond.
+        assert read.stamp == pytest.approx(written.stamp - 2.0, abs=1e-6)
+        assert (read.name, read.level, read.message, read.values) == (
+            written.name, written.level, written.message, written.values)
+        assert list(read.values) == list(written.values)  # in the order sent
+    assert recording.statuses[2].level is Level.WARN
+
+
+def test_a_bag_without_statuses_reads_with_none(tmp_path):
+    assert read_run(write(tmp_path / 'bag')).statuses == ()
+
+
+def _bag_of(path, messages):
+    """Write ``[(topic, message type, receive ns, message from the types)]``; return the path."""
+    bag = BagWriter(path)
+    types = typestore().types
+    for topic, message_type, received, message in messages:
+        if not bag.has_topic(topic):
+            bag.add_topic(topic, message_type)
+        bag.write(topic, received, typestore().serialize_cdr(message(types), message_type))
+    bag.close()
+    return path
+
+
+def _joint_state(types):
+    return types['sensor_msgs/msg/JointState'](
+        header=types['std_msgs/msg/Header'](
+            stamp=types['builtin_interfaces/msg/Time'](sec=1, nanosec=0), frame_id=''),
+        name=['joint1'], position=np.array([0.1]), velocity=np.array([0.0]),
+        effort=np.array([]))
+
+
+def test_a_status_array_of_no_diagnostic_level_is_left_out(tmp_path):
+    def array(level):
+        def make(types):
+            status = types['diagnostic_msgs/msg/DiagnosticStatus'](
+                level=level, name=wire.STATUS_NAME, message='m', hardware_id='', values=[])
+            return types['diagnostic_msgs/msg/DiagnosticArray'](
+                header=types['std_msgs/msg/Header'](
+                    stamp=types['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
+                    frame_id=''),
+                status=[status])
+        return make
+    bag = _bag_of(tmp_path / 'bag', [
+        ('/joint_states', 'sensor_msgs/msg/JointState', 1, _joint_state),
+        ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 2 * 10**9, array(9)),
+        ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 3 * 10**9, array(2))])
+    (status,) = read_run(bag).statuses
+    assert (status.stamp, status.level) == (3.0, Level.ERROR)
+
+
+def test_diagnostics_of_another_type_are_named(tmp_path):
+    bag = _bag_of(tmp_path / 'bag', [
+        ('/joint_states', 'sensor_msgs/msg/JointState', 1, _joint_state),
+        ('/diagnostics', 'std_msgs/msg/Float64', 2,
+         lambda types: types['std_msgs/msg/Float64'](data=0.3))])
+    assert 'is std_msgs/msg/Float64, expected diagnostic_msgs/msg/DiagnosticArray' in \
+        error_of(bag)
+
+
 def error_of(path, **options):
     with pytest.raises(InvalidParameter) as raised:
         read_run(path, **options)
@@ -78,12 +160,10 @@ def error_of(path, **options):
 
 def write_one(path, topic, msgtype, message):
     """Write a bag of one message of one topic; ``message`` makes it from the types."""
-    from rosbags.rosbag2 import Writer
-    from rosbags.typesys import get_typestore, Stores
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    with Writer(path, version=9) as writer:
-        connection = writer.add_connection(topic, msgtype, typestore=typestore)
-        writer.write(connection, 1, typestore.serialize_cdr(message(typestore.types), msgtype))
+    bag = BagWriter(path)
+    bag.add_topic(topic, msgtype)
+    bag.write(topic, 1, typestore().serialize_cdr(message(typestore().types), msgtype))
+    bag.close()
     return path
 
 
@@ -161,11 +241,6 @@ def test_a_bag_copied_without_its_metadata_still_names_the_problem(tmp_path):
     assert 'cannot be read as a rosbag2 bag' in error_of(copy)
 
 
-def test_the_writer_refuses_an_unknown_storage(tmp_path):
-    with pytest.raises(InvalidParameter, match='storage'):
-        write(tmp_path / 'bag', storage='csv')
-
-
 def test_joint_states_of_another_type_are_named(tmp_path):
     bag = write_one(tmp_path / 'bag', '/joint_states', 'std_msgs/msg/Float64',
                     lambda types: types['std_msgs/msg/Float64'](data=0.3))
@@ -231,15 +306,35 @@ def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp
         assert observer.spin_until(
             lambda: int((observer.recorder_status or {}).get('on file /joint_states', 0))
             >= 1000 and len(observer.trajectory) >= 100, 6 * DEADLINE)
-        recorder.process.kill()
-        said_on_file = int(observer.recorder_status['on file /joint_states'])
-        assert recorder.stop() == -signal.SIGKILL
+        # The file is read in another thread while the test subscriber spins: one
+        # that stops spinning for longer than its queue lasts (1000 samples) loses
+        # samples.
+        with ThreadPoolExecutor(1) as reader:
+            def read_spinning():
+                reading = reader.submit(read_run, tmp_path / 'bag')
+                assert observer.spin_until(reading.done, DEADLINE)
+                return reading.result()
+            # And the file holds samples the test subscriber heard too (it may
+            # have joined after the recorder's last flush): read it at each flush.
+            first_heard = observer.trajectory[0][0]
+            while read_spinning().t[-1] < first_heard:
+                flushed = observer.recorder_status['on file /joint_states']
+                assert observer.spin_until(
+                    lambda: observer.recorder_status['on file /joint_states'] != flushed,
+                    DEADLINE)
+            recorder.process.kill()
+            said_on_file = int(observer.recorder_status['on file /joint_states'])
+            assert recorder.stop() == -signal.SIGKILL
+            recording = read_spinning()
+        # The test subscriber, busy or descheduled on a loaded machine, may still
+        # hold the recorder's last samples in its queue: let it take them.
+        assert observer.spin_until(lambda: observer.trajectory[-1][0] >= recording.t[-1],
+                                   DEADLINE)
         seen = list(observer.trajectory)
     finally:
         recorder.stop()
         assert sim.stop() == 0
     assert not (tmp_path / 'bag' / 'metadata.yaml').exists()
-    recording = read_run(tmp_path / 'bag')
     assert recording.recovered.startswith('no metadata.yaml, the mcap file ends early: ')
     recorded = list(zip(recording.t, recording.theta, recording.omega))
     # All that the recorder said had reached the file before the kill is there:

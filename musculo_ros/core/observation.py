@@ -1,0 +1,420 @@
+"""
+One observation stream: what the stability monitor decides, live and over a recording.
+
+Free of ROS. The monitor's inputs are :data:`Event` values, each with the
+time it was received (s): a :class:`Target` (theta_d), a :class:`Setpoint`
+(the tensions) or a :class:`Joint` (one joint state).
+:class:`MonitorCore` takes them one by one and decides everything the
+``stability_monitor`` node decides: whether a command is new, the same,
+a ramp or unbalanced (:func:`musculo_ros.core.monitor_rules.classify_command`,
+:class:`musculo_ros.core.monitor_rules.MismatchWatch`), its analysis, and
+the run (:class:`musculo_ros.core.convergence.ConvergenceTracker`). The
+node only turns messages into events and the core's status into
+``/diagnostics``.
+
+:func:`replay` runs the same core over a recording's events in receive
+order: that is how ``analyze_bag`` finds the command, the onset and the
+verdict, by the monitor's own rules. :func:`live_verdict` reads what the
+live monitor said (its statuses in the bag) and :func:`compare_live`
+names every difference between the two.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Iterable, Mapping, Optional, Sequence, Union
+
+from musculo_ros.core.config import check_value, RigConfig
+from musculo_ros.core.convergence import ConvergenceTracker
+from musculo_ros.core.monitor_rules import (classify_command, CommandKind,
+                                            level_and_message, MismatchWatch, several_sources,
+                                            status_values)
+from musculo_ros.core.node_parameters import MONITOR_PARAMETERS, specs
+from musculo_ros.core.onset import JointSample, resolution_warning
+from musculo_ros.core.stability import analyse, StabilityAnalysis
+from musculo_ros.core.vocabulary import RunState, SettlingFrom
+from musculo_ros.core.wire import Status, STATUS_NAME
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Target:
+    """A target theta_d (rad) received at ``received`` (s)."""
+
+    received: float
+    theta_d: float
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """Tensions (N) received at ``received`` (s)."""
+
+    received: float
+    tensions: tuple
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint state received at ``received`` (s); its own stamp is ``sample.t``."""
+
+    received: float
+    sample: JointSample
+
+
+Event = Union[Target, Setpoint, Joint]
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    """The stability monitor's parameters that decide a run (defaults: the monitor's)."""
+
+    tolerance: float
+    settle_window: float
+    rest_velocity: float
+    effort_tolerance: float
+    release_threshold: float
+    stale_timeout: float = 1.0
+    resolution: float = 0.0  # rad, one count of the encoder (0: exact)
+    # The encoder's direction: which way from the angle a floor-quantised reading lies.
+    direction: int = 1
+
+    @classmethod
+    def from_parameters(cls, values: Optional[Mapping[str, object]] = None
+                        ) -> 'MonitorSettings':
+        """Take the monitor's parameters from flat ``values`` (a parameter file), else defaults."""
+        values = values or {}
+        chosen: dict = {}
+        for spec in MONITOR_PARAMETERS:
+            if spec.name in cls.__dataclass_fields__:
+                chosen[spec.name] = check_value(spec, values.get(spec.name, spec.default))
+        # One count of the encoder is the resolution of a reading: the departure of a
+        # release is the last sample within it of the held angle.
+        counts, direction = specs('encoder.counts_per_revolution', 'encoder.direction')
+        per_revolution = check_value(counts, values.get(counts.name, counts.default))
+        chosen['resolution'] = 2.0 * math.pi / per_revolution
+        chosen['direction'] = check_value(direction, values.get(direction.name, direction.default))
+        return cls(**chosen)
+
+
+@dataclass(frozen=True)
+class Change:
+    """What one input did: the state before and after, and what the node should say."""
+
+    before: RunState
+    after: RunState
+    run: int
+    kind: Optional[CommandKind] = None  # what a target or setpoint was to the monitor
+    new_command: Optional[StabilityAnalysis] = None  # a NEW command, analysed: a new run
+    mismatch: bool = False  # unbalanced tensions that have lasted: nodes disagree on the rig
+    warning: Optional[str] = None  # to log once: the band is too narrow for the encoder
+
+
+class MonitorCore:
+    """
+    Everything the stability monitor decides, fed one input at a time.
+
+    ``commands`` holds ``(received, tensions)`` of the current command:
+    its NEW setpoint and every RESCALED one after it (a ramp).
+    """
+
+    def __init__(self, config: RigConfig, settings: MonitorSettings) -> None:
+        self.config = config
+        self.settings = settings
+        self.tracker = ConvergenceTracker(settings.tolerance, settings.settle_window,
+                                          settings.rest_velocity, settings.effort_tolerance,
+                                          settings.release_threshold, settings.resolution)
+        self.mismatch = MismatchWatch()
+        self.theta_d: Optional[float] = None
+        self.tensions: Optional[np.ndarray] = None
+        self.commands: list = []
+        self.publishers: tuple = ()  # the nodes publishing the joint states
+        self._analysed: Optional[tuple] = None
+        self._last_joint: Optional[float] = None  # when the last joint state came (s)
+        # Said once, at the first joint state without effort (an encoder's reading).
+        self._resolution_note = resolution_warning(settings.tolerance, settings.resolution)
+
+    def target(self, theta_d: float, now: float) -> Change:
+        """Take a target theta_d (rad) received at ``now`` (s, any steady clock)."""
+        self.theta_d = float(theta_d)
+        return self._take_command(now)
+
+    def setpoint(self, tensions: Sequence[float], now: float) -> Change:
+        """Take tensions (N) received at ``now`` (s)."""
+        self.tensions = np.array(tensions, dtype=float)
+        return self._take_command(now)
+
+    def _take_command(self, now: float) -> Change:
+        tracker = self.tracker
+        before = tracker.state
+        kind = classify_command(self.config.geometry, self.theta_d, self.tensions,
+                                self._analysed)
+        mismatch = self.mismatch.observe(kind, now, self.tensions)
+        if kind not in (CommandKind.NEW, CommandKind.RESCALED) or self.tensions is None:
+            return Change(before, tracker.state, tracker.run, kind, mismatch=mismatch)
+        tensions = self.tensions.copy()
+        self._analysed = (self.theta_d, tensions)
+        analysis = analyse(self.config, theta_d=self.theta_d, tensions=tensions,
+                           with_stable_set=False)
+        if kind is CommandKind.RESCALED:
+            self.commands.append((now, tensions))
+            tracker.rescale(analysis)
+            return Change(before, tracker.state, tracker.run, kind, mismatch=mismatch)
+        self.commands = [(now, tensions)]
+        tracker.command(analysis, self.config.geometry, self.config.dynamics)
+        return Change(before, tracker.state, tracker.run, kind, analysis, mismatch)
+
+    def joint_state(self, sample: JointSample, now: float) -> Change:
+        """Take one joint state received at ``now`` (s)."""
+        tracker = self.tracker
+        before = tracker.state
+        self._last_joint = now
+        if len(self.publishers) > 1:
+            # Two rigs' samples interleaved: judged by nobody (the status says ERROR).
+            return Change(before, before, tracker.run)
+        after = tracker.update(sample.t, sample.theta, sample.omega, sample.effort)
+        warning = None
+        if sample.effort is None and self._resolution_note is not None:
+            warning, self._resolution_note = self._resolution_note, None
+        return Change(before, after, tracker.run, warning=warning)
+
+    def check_stale(self, now: float) -> Change:
+        """At ``now`` (s): the run goes stale after ``stale_timeout`` without joint states."""
+        tracker = self.tracker
+        before = tracker.state
+        if (self._last_joint is not None and before is not RunState.STALE
+                and now - self._last_joint > self.settings.stale_timeout):
+            tracker.mark_stale()
+        return Change(before, tracker.state, tracker.run)
+
+    def set_publishers(self, publishers: Sequence[str]) -> Optional[str]:
+        """Take the publishers of the joint states; return the error to log when they changed."""
+        publishers = tuple(sorted(publishers))
+        if publishers == self.publishers:
+            return None
+        self.publishers = publishers
+        return several_sources(publishers)
+
+    def status(self, session: str) -> tuple:
+        """Return ``(level, message, values)`` of the status as it stands."""
+        level, message = level_and_message(self.tracker, self.mismatch.mismatched,
+                                           several_sources(self.publishers))
+        return level, message, status_values(self.tracker, session, self.mismatch.mismatched,
+                                             self.publishers)
+
+    def transition_line(self, change: Change) -> Optional[str]:
+        """Return the line the monitor logs for ``change``, None when the state stayed."""
+        if change.after is change.before:
+            return None
+        tracker = self.tracker
+        detail = ''
+        if change.after is RunState.CONVERGED:
+            detail = f' after {tracker.settling_time:.3f} s (from the {tracker.settling_from})'
+        elif change.after is RunState.DIVERGED:
+            detail = f': at {tracker.theta:+.6f} rad, {tracker.resting_place().phrase}'
+        elif change.after is RunState.STALE:
+            detail = f': no joint state for {self.settings.stale_timeout:g} s'
+        return f'run {change.run}: {change.before} -> {change.after}{detail}'
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A change of the run's state in a replay, at the stamp of the joint state that made it."""
+
+    stamp: float
+    run: int
+    before: RunState
+    after: RunState
+    settling_time: float
+    settling_from: SettlingFrom
+
+
+@dataclass
+class Replay:
+    """
+    A recording replayed through :class:`MonitorCore`.
+
+    ``commands`` are ``(stamp, tensions)`` of the last run's command, each
+    put on the joint states' clock at the stamp of the first joint state
+    received at or after it (one received after the last goes past that
+    by the difference in receive times). ``period`` is the median
+    interval of the joint states' stamps (s).
+    """
+
+    core: MonitorCore
+    transitions: list = field(default_factory=list)
+    commands: list = field(default_factory=list)
+    period: float = math.nan
+    joint_states: int = 0
+
+    @property
+    def states(self) -> list:
+        """Return the states the runs went through, from ``waiting``."""
+        return [RunState.WAITING] + [t.after for t in self.transitions]
+
+
+def _note(result: Replay, change: Change, stamp: float) -> None:
+    """Keep the transitions of ``change`` in ``result``."""
+    if change.after is change.before:
+        return
+    tracker = result.core.tracker
+    steps = [change.before, change.after]
+    verdicts = (RunState.CONVERGED, RunState.DIVERGED)
+    if change.before is RunState.WAITING and change.after in verdicts:
+        # Every run starts converging at its onset (ConvergenceStateMachine): a run that
+        # started and ended within one input went through it.
+        steps.insert(1, RunState.CONVERGING)
+    for before, after in zip(steps[:-1], steps[1:]):
+        result.transitions.append(Transition(stamp, change.run, before, after,
+                                             float(tracker.settling_time),
+                                             tracker.settling_from))
+
+
+def replay(events: Iterable[Event], config: RigConfig, settings: MonitorSettings) -> Replay:
+    """Run a :class:`MonitorCore` over ``events`` in receive order; return its :class:`Replay`."""
+    core = MonitorCore(config, settings)
+    result = Replay(core)
+    stamps: list = []
+    pending: list = []  # the current command's inputs not yet on the joint clock
+    on_clock: list = []
+    last = None  # (received, stamp) of the last joint state
+    for event in events:
+        if isinstance(event, Joint):
+            change = core.joint_state(event.sample, event.received)
+            stamps.append(event.sample.t)
+            on_clock += [(event.sample.t, tensions) for _, tensions in pending]
+            pending = []
+            last = (event.received, event.sample.t)
+            _note(result, change, event.sample.t)
+            continue
+        if isinstance(event, Target):
+            change = core.target(event.theta_d, event.received)
+        else:
+            change = core.setpoint(event.tensions, event.received)
+        if change.kind is CommandKind.NEW:
+            pending, on_clock = [], []
+        if change.kind in (CommandKind.NEW, CommandKind.RESCALED):
+            pending.append(core.commands[-1])
+        # A command heard after the rig took it is replayed from the recent samples at
+        # once: its run may start and end in this one step. Stamped at the last joint state.
+        _note(result, change, math.nan if last is None else last[1])
+    if last is not None:
+        on_clock += [(last[1] + received - last[0], tensions) for received, tensions in pending]
+    result.commands = on_clock
+    result.joint_states = len(stamps)
+    intervals = np.diff(np.sort(np.asarray(stamps, dtype=float)))
+    intervals = intervals[intervals > 0.0]
+    result.period = float(np.median(intervals)) if len(intervals) else math.nan
+    return result
+
+
+# --------------------------------------------------------------------------
+# What the live monitor said, against the replay
+# --------------------------------------------------------------------------
+
+# The keys of the monitor's status that must be the same live and replayed (as text).
+COMPARED_KEYS = ('state', 'settling_from', 'consistent', 'resting_place')
+
+
+@dataclass(frozen=True)
+class LiveVerdict:
+    """
+    What the live monitor said of the last run of a recording: its last status.
+
+    ``states`` are the states its statuses went through, consecutive
+    repeats out, without the ``stale`` after the last joint state (the
+    rig stops first). ``values`` are the key/values of its last status.
+    """
+
+    session: str
+    run: int
+    states: tuple
+    values: Mapping[str, str]
+    statuses: int  # how many statuses of this session the bag holds
+    notes: tuple = ()
+
+    @property
+    def state(self) -> RunState:
+        return RunState(self.values['state'])
+
+    @property
+    def settling_time(self) -> float:
+        return float(self.values['settling_time'])
+
+    @property
+    def settling_from(self) -> SettlingFrom:
+        return SettlingFrom(self.values['settling_from'])
+
+    @property
+    def consistent(self) -> bool:
+        return self.values['consistent'] == 'true'
+
+    def as_dict(self) -> dict:
+        """Return what it says as JSON-ready values."""
+        settling = self.settling_time
+        return {'session': self.session, 'run': self.run,
+                'states': [s.value for s in self.states], 'state': self.state.value,
+                'settling_time_s': settling if math.isfinite(settling) else None,
+                'settling_from': self.settling_from.value, 'consistent': self.consistent,
+                'resting_place': self.values.get('resting_place', 'none'),
+                'statuses': self.statuses, 'notes': list(self.notes)}
+
+
+def live_verdict(statuses: Sequence[Status], last_joint: float,
+                 name: str = STATUS_NAME) -> Optional[LiveVerdict]:
+    """
+    Return the :class:`LiveVerdict` of the statuses called ``name``, None if there are none.
+
+    ``last_joint`` is when the last joint state was received (s, the
+    statuses' clock). With statuses of several monitoring sessions the
+    last session's are taken, with a note naming them all.
+    """
+    mine = sorted((s for s in statuses if s.name == name and 'session' in s.values
+                   and 'state' in s.values), key=lambda s: s.stamp)
+    if not mine:
+        return None
+    sessions = list(dict.fromkeys(s.values['session'] for s in mine))
+    notes = () if len(sessions) == 1 else (
+        f'statuses of {len(sessions)} monitoring sessions ({", ".join(sessions)}): '
+        f'those of {sessions[-1]} are compared',)
+    mine = [s for s in mine if s.values['session'] == sessions[-1]]
+    # The rig stops before the monitor does: a stale after its last joint state is the end.
+    kept = [s for s in mine
+            if not (RunState(s.values['state']) is RunState.STALE and s.stamp > last_joint)] \
+        or mine[:1]
+    states = [RunState(s.values['state']) for s in kept]
+    distinct = tuple(s for k, s in enumerate(states) if k == 0 or s is not states[k - 1])
+    last = kept[-1].values
+    return LiveVerdict(sessions[-1], int(last['run'].rpartition('/')[2]), distinct,
+                       dict(last), len(mine), notes)
+
+
+def _is_subsequence(part: Sequence, whole: Sequence) -> bool:
+    remaining = iter(whole)
+    return all(any(item is other for other in remaining) for item in part)
+
+
+def compare_live(live: LiveVerdict, rep: Replay) -> list:
+    """
+    Return every difference between what the live monitor said and the replay ([]: none).
+
+    The live states must be a subsequence of the replay's (statuses come
+    a few times a second of wall time: they may miss a short state,
+    never invent one); the last state, where it was timed from, the
+    consistency, the resting place and the run number must be equal, and
+    the settling times agree to one sample period (NaN only with NaN).
+    """
+    replayed = rep.core.status(live.session)[2]
+    differences = []
+    if not _is_subsequence(live.states, rep.states):
+        differences.append('states ' + ' -> '.join(s.value for s in live.states)
+                           + ' against ' + ' -> '.join(s.value for s in rep.states))
+    for key in COMPARED_KEYS:
+        if live.values.get(key) != replayed[key]:
+            differences.append(f'{key} {replayed[key]} against {live.values.get(key)}')
+    if live.run != rep.core.tracker.run:
+        differences.append(f'run {rep.core.tracker.run} against {live.run}')
+    settling, ours = live.settling_time, float(rep.core.tracker.settling_time)
+    if math.isnan(settling) != math.isnan(ours) or (
+            not math.isnan(ours) and not abs(ours - settling) <= rep.period):
+        differences.append(f'settling_time {ours:.3f} against {settling:.3f} s (one sample: '
+                           f'{rep.period:.3g} s)')
+    return differences
