@@ -16,9 +16,9 @@ from typing import Callable, Optional
 
 from musculo_ros.core.basin_rules import resting_place
 from musculo_ros.core.batch import Engine
-from musculo_ros.core.config import default_parameters, RigConfig
+from musculo_ros.core.config import RigConfig
 from musculo_ros.core.integration import end_states
-from musculo_ros.core.node_parameters import MONITOR_PARAMETERS
+from musculo_ros.core.node_parameters import MONITOR_DEFAULTS
 from musculo_ros.core.stability import StabilityAnalysis
 from musculo_ros.core.vocabulary import RestingPlace
 import numpy as np
@@ -29,9 +29,6 @@ import numpy as np
 PLACES = (RestingPlace.THETA_D, RestingPlace.EQUILIBRIUM, RestingPlace.JOINT_LIMIT,
           RestingPlace.MOVING, RestingPlace.ELSEWHERE, RestingPlace.UNKNOWN)
 CODES = {place: code for code, place in enumerate(PLACES)}
-# The end states are sorted with the monitor's defaults, so that the map and
-# the monitor call one state by one name.
-_MONITOR = default_parameters(MONITOR_PARAMETERS)
 
 
 @dataclass
@@ -62,8 +59,8 @@ def basin_grid(config: RigConfig, analysis: StabilityAnalysis, grid: tuple[int, 
                omega_max: float = 5.0, t_end: float = 10.0, rtol: float = 1e-7,
                atol: float = 1e-9, progress: Optional[Callable[[int], None]] = None,
                chunk: Optional[int] = None, engine: Optional[Engine] = None,
-               tolerance: float = _MONITOR['tolerance'],
-               rest_velocity: float = _MONITOR['rest_velocity']) -> BasinMap:
+               tolerance: float = MONITOR_DEFAULTS['tolerance'],
+               rest_velocity: float = MONITOR_DEFAULTS['rest_velocity']) -> BasinMap:
     """
     Simulate eq:peq from an N x M grid of (theta, omega) and place the end states.
 

@@ -16,9 +16,13 @@ runs, and goes stale when the data stops.
 
 import math
 
-from musculo_ros.core.basin_rules import in_basin, predict, resting_place
+from musculo_ros.core.basin_rules import in_basin, predict, Prediction, resting_place
+from musculo_ros.core.config import Dynamics
+from musculo_ros.core.model import RigGeometry
+from musculo_ros.core.node_parameters import MONITOR_DEFAULTS
 # JointSample, Onset and OnsetDetector are re-exported: the tracker's users take them from here.
-from musculo_ros.core.onset import JointSample, Onset, OnsetDetector  # noqa: F401
+from musculo_ros.core.onset import EXACT, JointSample, Onset, OnsetDetector  # noqa: F401
+from musculo_ros.core.stability import StabilityAnalysis
 from musculo_ros.core.vocabulary import RestingPlace, RunState, SettlingFrom
 
 
@@ -35,8 +39,9 @@ class ConvergenceStateMachine:
     never mistaken for a rest elsewhere, however slow.
     """
 
-    def __init__(self, tolerance, settle_window, rest_velocity, analysis, geometry, dynamics,
-                 onset):
+    def __init__(self, tolerance: float, settle_window: float, rest_velocity: float,
+                 analysis: StabilityAnalysis, geometry: RigGeometry, dynamics: Dynamics,
+                 onset: Onset) -> None:
         self.tolerance = tolerance
         self.settle_window = settle_window
         self.rest_velocity = rest_velocity
@@ -46,16 +51,16 @@ class ConvergenceStateMachine:
         start = onset.sample
         self.prediction = predict(analysis, geometry, dynamics, start.theta, start.omega)
         self._started_in_basin = bool(in_basin(analysis, dynamics, start.theta))
-        self._band_entry = None
-        self._rest_entry = None
+        self._band_entry: float | None = None
+        self._rest_entry: float | None = None
         self.settling_time = math.nan
         self.state = RunState.CONVERGING
 
     @property
-    def theta_d(self):
+    def theta_d(self) -> float:
         return self.analysis.theta_d
 
-    def update(self, sample):
+    def update(self, sample: JointSample) -> RunState:
         """Take one sample (the onset included) and return the state."""
         self._track_band(sample.t, sample.theta)
         if self.state is not RunState.CONVERGED:
@@ -65,7 +70,7 @@ class ConvergenceStateMachine:
             self.state = RunState.DIVERGED
         return self.state
 
-    def _track_band(self, t, theta):
+    def _track_band(self, t: float, theta: float) -> None:
         if abs(theta - self.theta_d) < self.tolerance:
             if self._band_entry is None:
                 self._band_entry = t
@@ -79,7 +84,7 @@ class ConvergenceStateMachine:
                 self.state = RunState.CONVERGING  # knocked out of the band: watch again
                 self.settling_time = math.nan
 
-    def _track_rest(self, t, theta, omega):
+    def _track_rest(self, t: float, theta: float, omega: float) -> None:
         if resting_place(self.analysis, theta, omega, self.tolerance, self.rest_velocity) in (
                 RestingPlace.JOINT_LIMIT, RestingPlace.EQUILIBRIUM):
             if self._rest_entry is None:
@@ -90,7 +95,7 @@ class ConvergenceStateMachine:
             self._rest_entry = None
 
     @property
-    def consistent(self):
+    def consistent(self) -> bool:
         """Return False when what was seen contradicts the prediction."""
         if self.prediction.converges is None:
             return True
@@ -113,74 +118,77 @@ class ConvergenceTracker:
     angle" allows when the onset is a release (:class:`OnsetDetector`).
     """
 
-    def __init__(self, tolerance, settle_window, rest_velocity, effort_tolerance=1e-6,
-                 release_threshold=1e-2, resolution=0.0):
+    def __init__(self, tolerance: float, settle_window: float, rest_velocity: float,
+                 effort_tolerance: float = MONITOR_DEFAULTS['effort_tolerance'],
+                 release_threshold: float = MONITOR_DEFAULTS['release_threshold'],
+                 resolution: float = EXACT) -> None:
         self.tolerance = tolerance
         self.settle_window = settle_window
         self.rest_velocity = rest_velocity
         self.detector = OnsetDetector(effort_tolerance, release_threshold, resolution)
-        self.analysis = None
-        self.machine = None
+        self.analysis: StabilityAnalysis | None = None
+        self.machine: ConvergenceStateMachine | None = None
         self.run = 0
         self.theta = math.nan
         self.omega = math.nan
-        self._geometry = None
-        self._dynamics = None
+        self._geometry: RigGeometry | None = None
+        self._dynamics: Dynamics | None = None
         self._stale = False
-        self._last_time = None
+        self._last_time: float | None = None
 
     # --- what the run says ----------------------------------------------------
 
     @property
-    def state(self):
+    def state(self) -> RunState:
         if self._stale:
             return RunState.STALE
         return RunState.WAITING if self.machine is None else self.machine.state
 
     @property
-    def theta_d(self):
+    def theta_d(self) -> float:
         return math.nan if self.analysis is None else self.analysis.theta_d
 
     @property
-    def error(self):
+    def error(self) -> float:
         return self.theta - self.theta_d
 
     @property
-    def prediction(self):
+    def prediction(self) -> Prediction | None:
         return None if self.machine is None else self.machine.prediction
 
     @property
-    def settling_time(self):
+    def settling_time(self) -> float:
         return math.nan if self.machine is None else self.machine.settling_time
 
     @property
-    def settling_from(self):
+    def settling_from(self) -> SettlingFrom:
         return SettlingFrom.FIRST_SAMPLE if self.machine is None \
             else self.machine.onset.settling_from
 
     @property
-    def start_witnessed(self):
+    def start_witnessed(self) -> bool:
         return self.machine is not None and self.machine.onset.witnessed
 
     @property
-    def run_started(self):
+    def run_started(self) -> float | None:
         """Stamp (s) of the onset of the current run, None before it."""
         return None if self.machine is None else self.machine.onset.sample.t
 
     @property
-    def consistent(self):
+    def consistent(self) -> bool:
         return True if self.machine is None else self.machine.consistent
 
-    def resting_place(self):
+    def resting_place(self) -> RestingPlace:
         """Where the link is now (:func:`musculo_ros.core.basin_rules.resting_place`)."""
-        if self.machine is None:
+        if self.machine is None or self.analysis is None:
             return RestingPlace.UNKNOWN
         return resting_place(self.analysis, self.theta, self.omega, self.tolerance,
                              self.rest_velocity)
 
     # --- what it is fed -------------------------------------------------------
 
-    def command(self, analysis, geometry, dynamics):
+    def command(self, analysis: StabilityAnalysis, geometry: RigGeometry,
+                dynamics: Dynamics) -> None:
         """Take a new command: theta_d with the analysis of the tensions now applied."""
         self.analysis = analysis
         self._geometry = geometry
@@ -190,7 +198,7 @@ class ConvergenceTracker:
         for sample in self.detector.arm(geometry, analysis.tensions):
             self._process(sample)
 
-    def rescale(self, analysis):
+    def rescale(self, analysis: StabilityAnalysis) -> None:
         """
         Take the same command with its tensions scaled (a ramp): the run goes on.
 
@@ -206,11 +214,12 @@ class ConvergenceTracker:
         for sample in self.detector.widen(analysis.tensions):
             self._process(sample)
 
-    def mark_stale(self):
+    def mark_stale(self) -> None:
         """No joint state for too long."""
         self._stale = True
 
-    def update(self, t, theta, omega, effort=None):
+    def update(self, t: float, theta: float, omega: float,
+               effort: float | None = None) -> RunState:
         """Take one joint state at time ``t`` (s) and return the run's state."""
         sample = JointSample(t, theta, omega, effort)
         restarted = self._last_time is not None and t < self._last_time
@@ -223,16 +232,16 @@ class ConvergenceTracker:
         self.detector.record(sample)
         return self._process(sample)
 
-    def _new_run(self):
+    def _new_run(self) -> None:
         self.machine = None
         self.detector.rearm()
         if self.analysis is not None:
             self.run += 1
 
-    def _process(self, sample):
+    def _process(self, sample: JointSample) -> RunState:
         self.theta, self.omega = sample.theta, sample.omega
         self._last_time = sample.t
-        if self.analysis is None:
+        if self.analysis is None or self._geometry is None or self._dynamics is None:
             return self.state
         if self.machine is None:
             onset = self.detector.observe(sample)

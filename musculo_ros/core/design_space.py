@@ -47,12 +47,12 @@ from typing import Any
 from musculo_ros.core.basin import basin_grid
 from musculo_ros.core.basin_rules import resting_place
 from musculo_ros.core.batch import integrate_rigs
-from musculo_ros.core.config import default_parameters, Dynamics, RigConfig
+from musculo_ros.core.config import Dynamics, RigConfig
 from musculo_ros.core.design_map import (check_sweep, design_map, GEOMETRY_FIELDS,
                                          joint_range_angles, Region, runs)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.model import FloatArray, hanging_mass, RigGeometry, STANDARD_GRAVITY
-from musculo_ros.core.node_parameters import MONITOR_PARAMETERS
+from musculo_ros.core.node_parameters import MONITOR_DEFAULTS
 from musculo_ros.core.stability import analyse
 from musculo_ros.core.vocabulary import EquilibriumKind, RestingPlace
 import numpy as np
@@ -67,8 +67,6 @@ DEFAULT_RANGES: Mapping[str, tuple[float, float]] = {
     'd1': (0.015, 0.300), 'd2': (0.015, 0.300), 'b1': (0.0, 0.1425), 'b2': (0.0, 0.1425)}
 # theta_d angles over the joint range for the ranges (stability_map's default).
 DEFAULT_ANGLES = 400
-# The monitor's defaults: the band counted as converged and the speed of a rest.
-_MONITOR = default_parameters(MONITOR_PARAMETERS)
 # How far (rad) a perturbed rig's target may lie from theta_d and still be theta_d
 # moved (0.1 rad, 5.7 degrees): a stable equilibrium further off is another one.
 MAX_TARGET_SHIFT = 0.1
@@ -167,8 +165,8 @@ class SweepSpec:
     robustness: Robustness | None = None
     basin_grid: int | None = None  # N for an N x N basin grid, or None
     basin_t_end: float = 10.0  # s
-    tolerance: float = _MONITOR['tolerance']  # rad
-    rest_velocity: float = _MONITOR['rest_velocity']  # rad/s
+    tolerance: float = MONITOR_DEFAULTS['tolerance']  # rad
+    rest_velocity: float = MONITOR_DEFAULTS['rest_velocity']  # rad/s
 
     def __post_init__(self) -> None:
         dynamics = self.config.dynamics

@@ -16,8 +16,9 @@ from collections.abc import Iterable, Mapping
 import itertools
 import math
 from types import MappingProxyType
+from typing import Any
 
-from musculo_ros.core.config import ParamSpec, RIG_PARAMETERS
+from musculo_ros.core.config import default_parameters, ParamSpec, RIG_PARAMETERS
 
 # The specs that more than one node declares.
 JOINT_NAME = ParamSpec('joint_name', 'joint1', '-', 'name of the joint in sensor_msgs/JointState')
@@ -147,6 +148,9 @@ MONITOR_PARAMETERS = (
     # The encoder's resolution, 2 pi / counts: how near the monitor can tell a rest.
     COUNTS_PER_REVOLUTION,
 )
+# The monitor's defaults by name, for the core classes that default to them
+# (onset, convergence, basin, design_space): the specs above are their one home.
+MONITOR_DEFAULTS: Mapping[str, Any] = MappingProxyType(default_parameters(MONITOR_PARAMETERS))
 
 RECORDER_PARAMETERS = (
     ParamSpec('output', '', '-',

@@ -65,17 +65,22 @@ Event = Union[Target, Setpoint, Joint]
 
 @dataclass(frozen=True)
 class MonitorSettings:
-    """The stability monitor's parameters that decide a run (defaults: the monitor's)."""
+    """
+    The stability monitor's parameters that decide a run.
+
+    No field has a default: :meth:`from_parameters` takes each from the
+    monitor's parameter specs, the one home of their defaults.
+    """
 
     tolerance: float
     settle_window: float
     rest_velocity: float
     effort_tolerance: float
     release_threshold: float
-    stale_timeout: float = 1.0
-    resolution: float = 0.0  # rad, one count of the encoder (0: exact)
+    stale_timeout: float
+    resolution: float  # rad, one count of the encoder (0: exact)
     # The encoder's direction: which way from the angle a floor-quantised reading lies.
-    direction: int = 1
+    direction: int
 
     @classmethod
     def from_parameters(cls, values: Optional[Mapping[str, object]] = None

@@ -20,6 +20,7 @@ import math
 from typing import Callable, Sequence
 
 from musculo_ros.core.model import joint_torque, RigGeometry
+from musculo_ros.core.node_parameters import MONITOR_DEFAULTS
 from musculo_ros.core.vocabulary import SettlingFrom
 import numpy as np
 import numpy.typing as npt
@@ -44,6 +45,8 @@ FIT_TAIL = 10
 BRACKET_POINTS = 2001
 # A band narrower than this many counts holds too few count levels to settle in.
 COUNTS_IN_BAND = 3
+# The resolution (rad) of readings that are exact: the departure is the very same reading.
+EXACT = 0.0
 
 
 @dataclass(frozen=True)
@@ -125,8 +128,9 @@ class OnsetDetector:
     the crossing, after lost samples.
     """
 
-    def __init__(self, effort_tolerance: float, release_threshold: float = 1e-2,
-                 resolution: float = 0.0, capacity: int = RECENT_SAMPLES) -> None:
+    def __init__(self, effort_tolerance: float,
+                 release_threshold: float = MONITOR_DEFAULTS['release_threshold'],
+                 resolution: float = EXACT, capacity: int = RECENT_SAMPLES) -> None:
         self.effort_tolerance = effort_tolerance
         self.release_threshold = release_threshold
         self.resolution = resolution
