@@ -5,10 +5,12 @@ from musculo_ros.core.convergence import ConvergenceTracker
 from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.model import internal_force, joint_torque, potential_slope
 from musculo_ros.core.monitor_rules import (
-    classify_command, CommandKind, level_and_message, MISMATCH_PATIENCE, MismatchWatch,
-    run_key, same_direction, several_sources, status_of_session, status_values)
-from musculo_ros.core.stability import analyse
-from musculo_ros.core.vocabulary import ExactVerdict, Level, RunState
+    classify_command, CommandKind, equilibria_text, level_and_message, MISMATCH_PATIENCE,
+    mismatch_text, MismatchWatch, run_key, same_direction, settled_text, several_sources,
+    status_of_session, status_values, summary_line)
+from musculo_ros.core.stability import analyse, Equilibrium
+from musculo_ros.core.vocabulary import EquilibriumKind, ExactVerdict, Level, RunState, \
+    SettlingFrom
 import numpy as np
 import pytest
 
@@ -406,3 +408,36 @@ def test_two_publishers_of_joint_states_are_an_error_naming_both(paper_config):
     tracker, _ = run_config(config, 8.0, command_at=0.5)
     assert level_and_message(tracker)[0] is Level.OK
     assert level_and_message(tracker, sources_error=message) == (Level.ERROR, message)
+
+
+# --- the texts the monitor and analyze_bag share --------------------------------------
+
+def test_the_mismatch_says_the_tensions_and_theta_d_when_known_and_asks_about_the_file():
+    logged = mismatch_text(np.array([8.0, 7.4]), 0.2617993877991494)
+    assert logged == ('tensions (8.0000, 7.4000) N do not balance at theta_d = 0.261799 rad '
+                      'for this geometry: are all nodes on the same parameter file?')
+    # The status says the same without the values, which change from setpoint to setpoint.
+    assert mismatch_text() == ('the tensions do not balance at theta_d for this geometry: '
+                               'are all nodes on the same parameter file?')
+    assert level_and_message(ConvergenceTracker(1e-3, 0.5, 1e-3), mismatched=True) == (
+        Level.ERROR, mismatch_text())
+
+
+def test_the_settling_is_said_with_what_it_is_timed_from():
+    assert settled_text(2.1504, SettlingFrom.COMMAND) == 'after 2.150 s from the command'
+    assert settled_text(0.5, SettlingFrom.AFTER_LOSS) == \
+        'after 0.500 s from the first joint state after lost samples'
+
+
+def test_the_equilibria_are_listed_with_their_stability_and_the_limits_marked():
+    found = [Equilibrium(-0.5, False, EquilibriumKind.INTERIOR, -1.0),
+             Equilibrium(0.2618, True, EquilibriumKind.INTERIOR, 2.0),
+             Equilibrium(1.5718, True, EquilibriumKind.JOINT_LIMIT, 1000.0)]
+    assert equilibria_text(found) == \
+        '-0.5000u, +0.2618s, +1.5718s (limit) rad (s stable, u unstable)'
+    assert equilibria_text([]) == 'none'
+
+
+def test_the_summary_of_a_command_lists_its_equilibria(paper_config):
+    analysis = analyse(paper_config('paper_rig_stable'), with_stable_set=False)
+    assert f'equilibria {equilibria_text(analysis.equilibria)}; basin ' in summary_line(analysis)

@@ -217,3 +217,18 @@ def test_a_run_replayed_at_once_from_a_late_command_went_through_converging(pape
     assert rep.states == [RunState.WAITING, RunState.CONVERGING, RunState.CONVERGED]
     assert rep.core.tracker.settling_from is SettlingFrom.COMMAND
     assert 0.5011 <= rep.core.tracker.run_started < 0.5011 + 0.005
+
+
+def test_the_line_of_a_converged_run_says_its_settling_time_and_what_it_is_timed_from(
+        paper_config):
+    config = paper_config('paper_rig_stable')
+    core = MonitorCore(config, SETTINGS)
+    core.target(config.theta_d, 0.0)
+    lines = [core.transition_line(core.setpoint(command(config), 0.5011))]
+    for sample in run_of(config, [(0.5011, command(config))]):
+        lines.append(core.transition_line(core.joint_state(sample, sample.t)))
+    lines = [line for line in lines if line is not None]
+    tracker = core.tracker
+    assert tracker.state is RunState.CONVERGED
+    assert lines[-1] == (f'run 1: converging -> converged after {tracker.settling_time:.3f} s '
+                         'from the command')

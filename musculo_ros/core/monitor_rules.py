@@ -10,17 +10,27 @@ The stability monitor's rules, free of ROS: what a command is, what a run report
   misconfiguration (nodes on different parameter files), reported as an
   ERROR status rather than an eternal ``waiting``.
 - :func:`level_and_message` and :func:`status_values`: the level, message
-  and key/values of the ``musculo_ros/stability`` status.
+  and key/values of the ``musculo_ros/stability`` status;
+- the texts the monitor and ``analyze_bag`` both say: :func:`unbalanced_text`,
+  :func:`mismatch_text`, :func:`settled_text`, :func:`equilibria_text`,
+  :func:`summary_line`.
 - :func:`run_key` and :func:`status_of_session`: which run a status
   belongs to, so that a late status of an earlier run (another monitor,
   another command) is never taken for the verdict of the current one.
 """
 
-import collections
-import enum
+from __future__ import annotations
 
-from musculo_ros.core.model import potential_slope
-from musculo_ros.core.vocabulary import ExactVerdict, Level, RunState, text
+import collections
+from collections.abc import Iterable, Sequence
+import enum
+from typing import Mapping, Optional
+
+from musculo_ros.core.convergence import ConvergenceTracker
+from musculo_ros.core.model import potential_slope, RigGeometry
+from musculo_ros.core.stability import Equilibrium, StabilityAnalysis
+from musculo_ros.core.vocabulary import (EquilibriumKind, ExactVerdict, Level, RunState,
+                                         SettlingFrom, text)
 import numpy as np
 import numpy.typing as npt
 
@@ -30,6 +40,8 @@ SAME_COMMAND = 1e-9
 BALANCED = 1e-6
 # Seconds of unbalanced commands before the monitor reports a mismatch.
 MISMATCH_PATIENCE = 2.0
+# What unbalanced tensions that last mean: the nodes disagree on the rig.
+SAME_FILE_QUESTION = 'are all nodes on the same parameter file?'
 
 
 class CommandKind(enum.Enum):
@@ -42,7 +54,7 @@ class CommandKind(enum.Enum):
     NEW = 'new'                # a new command: analyse it, start a run
 
 
-def balanced(geometry, theta_d, tensions):
+def balanced(geometry: RigGeometry, theta_d: float, tensions: npt.ArrayLike) -> bool:
     """Return whether tensions F hold the link at theta_d: P'(theta_d) = 0 to BALANCED."""
     tensions = np.asarray(tensions, dtype=float)
     if not np.any(tensions):
@@ -65,7 +77,9 @@ def same_direction(tensions: npt.ArrayLike, reference: npt.ArrayLike) -> bool:
         tensions / total, reference / reference_total, rtol=SAME_COMMAND, atol=0.0))
 
 
-def classify_command(geometry, theta_d, tensions, analysed):
+def classify_command(geometry: RigGeometry, theta_d: Optional[float],
+                     tensions: Optional[npt.ArrayLike],
+                     analysed: Optional[tuple[float, npt.ArrayLike]]) -> CommandKind:
     """
     Classify the latest ``theta_d`` (rad) and ``tensions`` (N) as a :class:`CommandKind`.
 
@@ -102,19 +116,20 @@ class MismatchWatch:
     the nodes disagree on the rig. A balanced command ends the mismatch.
     """
 
-    def __init__(self, patience=MISMATCH_PATIENCE):
+    def __init__(self, patience: float = MISMATCH_PATIENCE) -> None:
         self.patience = patience
-        self._since = None
-        self._tensions = None
+        self._since: Optional[float] = None
+        self._tensions: Optional[npt.NDArray[np.float64]] = None
         self.mismatched = False
 
-    def observe(self, kind, now, tensions=None):
+    def observe(self, kind: CommandKind, now: float,
+                tensions: Optional[npt.ArrayLike] = None) -> bool:
         """Take one command's kind at time ``now``; return whether it is a mismatch."""
         if kind is CommandKind.UNBALANCED:
-            tensions = None if tensions is None else np.asarray(tensions, dtype=float).copy()
-            if self._since is None or tensions is None or self._tensions is None \
-                    or not np.array_equal(tensions, self._tensions):
-                self._since, self._tensions = now, tensions
+            seen = None if tensions is None else np.array(tensions, dtype=float)
+            if self._since is None or seen is None or self._tensions is None \
+                    or not np.array_equal(seen, self._tensions):
+                self._since, self._tensions = now, seen
             self.mismatched = now - self._since > self.patience
         elif kind is not CommandKind.INCOMPLETE:
             self._since = self._tensions = None
@@ -122,7 +137,7 @@ class MismatchWatch:
         return self.mismatched
 
 
-def several_sources(publishers):
+def several_sources(publishers: Sequence[str]) -> Optional[str]:
     """
     Return the ERROR message when more than one node publishes joint states, else None.
 
@@ -141,7 +156,8 @@ def several_sources(publishers):
             'of two rigs; stop all but one')
 
 
-def level_and_message(tracker, mismatched=False, sources_error=None):
+def level_and_message(tracker: ConvergenceTracker, mismatched: bool = False,
+                      sources_error: Optional[str] = None) -> tuple[Level, str]:
     """Return the :class:`Level` and message of a run as the tracker sees it."""
     analysis = tracker.analysis
     state = tracker.state
@@ -150,8 +166,7 @@ def level_and_message(tracker, mismatched=False, sources_error=None):
     if state is RunState.STALE:
         return Level.ERROR, 'stale: no joint states'
     if mismatched:
-        return Level.ERROR, ('the tensions do not balance at theta_d for this geometry: '
-                             'are all nodes on the same parameter file?')
+        return Level.ERROR, mismatch_text()
     if state is RunState.DIVERGED:
         return Level.ERROR, (
             'diverged' + ('' if tracker.consistent else ', contradicting the prediction'))
@@ -166,18 +181,19 @@ def level_and_message(tracker, mismatched=False, sources_error=None):
     return Level.OK, f'{state} as predicted'
 
 
-def run_key(session, run):
+def run_key(session: str, run: int) -> str:
     """Return the ``run`` key of a status: ``<session>/<run number>``."""
     return f'{session}/{run}'
 
 
-def status_of_session(values, session):
+def status_of_session(values: Mapping[str, str], session: str) -> bool:
     """Return whether a status's key/values belong to a run of monitoring ``session``."""
     return values.get('session') == session and values.get('run', '').startswith(
         f'{session}/')
 
 
-def status_values(tracker, session, mismatched=False, publishers=()):
+def status_values(tracker: ConvergenceTracker, session: str, mismatched: bool = False,
+                  publishers: Iterable[str] = ()) -> dict[str, str]:
     """Return the key/values of the status, as strings, in the order published."""
     analysis = tracker.analysis
     state = tracker.state
@@ -207,14 +223,44 @@ def status_values(tracker, session, mismatched=False, publishers=()):
     }
 
 
-def summary_line(analysis):
+def unbalanced_text(tensions: Optional[npt.ArrayLike] = None,
+                    theta_d: Optional[float] = None) -> str:
+    """Say that tensions (N) do not balance at theta_d (rad): with their values when given."""
+    if tensions is None or theta_d is None:
+        which, at = 'the tensions', ''
+    else:
+        forces = np.asarray(tensions, dtype=float)
+        which, at = f'tensions ({forces[0]:.4f}, {forces[1]:.4f}) N', f' = {theta_d:.6f} rad'
+    return f'{which} do not balance at theta_d{at} for this geometry'
+
+
+def mismatch_text(tensions: Optional[npt.ArrayLike] = None,
+                  theta_d: Optional[float] = None) -> str:
+    """Say what a lasting mismatch is (:class:`MismatchWatch`): the status's message, the log's."""
+    return f'{unbalanced_text(tensions, theta_d)}: {SAME_FILE_QUESTION}'
+
+
+def settled_text(settling_time: float, settling_from: SettlingFrom) -> str:
+    """Say how long a run took to settle, and from what: 'after 2.150 s from the command'."""
+    return f'after {settling_time:.3f} s from the {settling_from.value}'
+
+
+def equilibria_text(equilibria: Sequence[Equilibrium]) -> str:
+    """List equilibria (rad) as '+0.2618s, +1.5718s (limit) rad (s stable, u unstable)'."""
+    if not equilibria:
+        return 'none'
+    listed = ', '.join(f'{e.theta:+.4f}{"s" if e.stable else "u"}'
+                       f'{" (limit)" if e.kind is EquilibriumKind.JOINT_LIMIT else ""}'
+                       for e in equilibria)
+    return f'{listed} rad (s stable, u unstable)'
+
+
+def summary_line(analysis: StabilityAnalysis) -> str:
     """Return the one-line summary logged for each new command."""
     theorem = 'guaranteed by thm:sc' if analysis.theorem.holds else 'NOT guaranteed by thm:sc'
-    equilibria = ', '.join(f'{e.theta:+.4f}{"s" if e.stable else "u"}'
-                           for e in analysis.equilibria) or 'none'
     basin = ('none' if analysis.basin is None
              else f'[{analysis.basin[0]:+.4f}, {analysis.basin[1]:+.4f}]')
     return (f'theta_d = {analysis.theta_d:.6f} rad, F = ({analysis.tensions[0]:.4f}, '
             f"{analysis.tensions[1]:.4f}) N: {theorem}; P''(theta_d) = "
             f'{analysis.stiffness:+.5g} N m/rad ({analysis.exact_verdict.value}); '
-            f'equilibria {equilibria} rad (s stable, u unstable); basin {basin} rad')
+            f'equilibria {equilibria_text(analysis.equilibria)}; basin {basin} rad')

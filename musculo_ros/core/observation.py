@@ -26,8 +26,8 @@ from typing import Iterable, Mapping, Optional, Sequence, Union
 from musculo_ros.core.config import check_value, RigConfig
 from musculo_ros.core.convergence import ConvergenceTracker
 from musculo_ros.core.monitor_rules import (classify_command, CommandKind,
-                                            level_and_message, MismatchWatch, several_sources,
-                                            status_values)
+                                            level_and_message, MismatchWatch, settled_text,
+                                            several_sources, status_values)
 from musculo_ros.core.node_parameters import MONITOR_PARAMETERS, specs
 from musculo_ros.core.onset import JointSample, resolution_warning
 from musculo_ros.core.stability import analyse, StabilityAnalysis
@@ -212,7 +212,7 @@ class MonitorCore:
         tracker = self.tracker
         detail = ''
         if change.after is RunState.CONVERGED:
-            detail = f' after {tracker.settling_time:.3f} s (from the {tracker.settling_from})'
+            detail = ' ' + settled_text(tracker.settling_time, tracker.settling_from)
         elif change.after is RunState.DIVERGED:
             detail = f': at {tracker.theta:+.6f} rad, {tracker.resting_place().phrase}'
         elif change.after is RunState.STALE:

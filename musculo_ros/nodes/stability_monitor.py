@@ -19,15 +19,14 @@ import sys
 import time
 import uuid
 
-from musculo_ros.core.monitor_rules import summary_line
-from musculo_ros.core.node_parameters import MONITOR_PARAMETERS, SIM_RIG_PARAMETERS
+from musculo_ros.core.monitor_rules import mismatch_text, summary_line
+from musculo_ros.core.node_parameters import JOINT_NAME, MONITOR_PARAMETERS
 from musculo_ros.core.observation import MonitorCore, MonitorSettings
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-_JOINT_NAME = next(spec for spec in SIM_RIG_PARAMETERS if spec.name == 'joint_name')
 # How often the ROS graph is asked who publishes /joint_states (s).
 _SOURCES_PERIOD = 0.5
 
@@ -40,7 +39,7 @@ class StabilityMonitor(Node):
     def __init__(self, **options):
         # options (context, parameter_overrides, ...) are for in-process tests.
         super().__init__('stability_monitor', **options)
-        self._config, values = declare_rig(self, MONITOR_PARAMETERS + (_JOINT_NAME,))
+        self._config, values = declare_rig(self, MONITOR_PARAMETERS + (JOINT_NAME,))
         self._joint_name = values['joint_name']
         self.session = values['session'] or uuid.uuid4().hex[:12]
         self._core = MonitorCore(self._config, MonitorSettings.from_parameters(values))
@@ -100,11 +99,8 @@ class StabilityMonitor(Node):
         if change.warning is not None:
             self.get_logger().warning(change.warning)
         if change.mismatch:
-            tensions, theta_d = core.tensions, core.theta_d
-            self.get_logger().warning(
-                f'tensions ({tensions[0]:.4f}, {tensions[1]:.4f}) N do not balance at '
-                f'theta_d = {theta_d:.6f} rad for this geometry: are all nodes on the same '
-                'parameter file?', throttle_duration_sec=10.0)
+            self.get_logger().warning(mismatch_text(core.tensions, core.theta_d),
+                                      throttle_duration_sec=10.0)
         if change.new_command is not None:
             self.get_logger().info(f'run {change.run}: {summary_line(change.new_command)}')
         line = core.transition_line(change)

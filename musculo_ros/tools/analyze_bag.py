@@ -43,9 +43,11 @@ from musculo_ros.core.config import config_from_file, config_from_parameters, \
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.fit import (check_one_arrangement, fit_rig, FIT_UNITS, FitParameter,
                                   fitted_dynamics, parse_fit_names, trial_of)
+from musculo_ros.core.monitor_rules import equilibria_text, settled_text
+from musculo_ros.core.node_parameters import JOINT_NAME
 from musculo_ros.core.observation import MonitorSettings
 from musculo_ros.core.run_analysis import analyse_recording
-from musculo_ros.core.vocabulary import EquilibriumKind, RunState
+from musculo_ros.core.vocabulary import RunState
 from musculo_ros.tools.arguments import OneLineParser
 from musculo_ros.tools.output_files import (check_output_directory, check_output_file,
                                             json_text, NotJsonNumber, write_atomically)
@@ -59,7 +61,7 @@ OVERLAY_FILE = 'overlay.png'
 JOINT_FIT_FILE = 'joint_fit.json'
 
 
-def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1',
+def analyse_bag(path, config=None, params_file=None, fit=(), joint_name=JOINT_NAME.default,
                 fit_progress=None):
     """
     Read the bag at ``path`` and return its :class:`BagAnalysis`.
@@ -86,7 +88,8 @@ def analyse_bag(path, config=None, params_file=None, fit=(), joint_name='joint1'
                              fit_progress=fit_progress)
 
 
-def analyse_bags(paths, params_file=None, fit=(), joint_name='joint1', fit_progress=None):
+def analyse_bags(paths, params_file=None, fit=(), joint_name=JOINT_NAME.default,
+                 fit_progress=None):
     """
     Read and analyse the bags at ``paths``; return ``(analyses, joint_fit)``.
 
@@ -296,8 +299,8 @@ def build_parser():
                              'together')
     parser.add_argument('--params-file', default=None,
                         help="ROS 2 parameter file of the rig (default: the nodes' defaults)")
-    parser.add_argument('--joint-name', default='joint1',
-                        help='joint of /joint_states to analyse (default joint1)')
+    parser.add_argument('--joint-name', default=JOINT_NAME.default,
+                        help=f'joint of /joint_states to analyse (default {JOINT_NAME.default})')
     parser.add_argument('--fit', default=None, metavar='NAMES',
                         help='fit some of inertia (kg m^2), viscosity (N m s/rad), zero_offset '
                              '(rad), comma separated; of several bags, one fit of all')
@@ -420,7 +423,7 @@ def live_line(analysis):
         return 'no status of the stability monitor in the bag: nothing to compare'
     said = live.state.value
     if live.state is RunState.CONVERGED:
-        said += f' after {live.settling_time:.3f} s from the {live.settling_from.value}'
+        said += ' ' + settled_text(live.settling_time, live.settling_from)
     said += f' (run {live.session}/{live.run})'
     if not analysis.live_differences:
         return said + '; the replay agrees'
@@ -431,9 +434,6 @@ def format_summary(analysis):
     """Return the human-readable summary of one analysis."""
     a = analysis
     stability = a.stability
-    equilibria = ', '.join(f'{e.theta:+.4f}{"s" if e.stable else "u"}'
-                           f'{" (limit)" if e.kind is EquilibriumKind.JOINT_LIMIT else ""}'
-                           for e in stability.equilibria) or 'none'
     interval = stability.theorem.interval
     lines = [
         f'{PROG}: {a.source} ({a.storage}), joint {a.joint_name}; parameters: {a.params_source}',
@@ -460,7 +460,7 @@ def format_summary(analysis):
         f'({stability.exact_verdict}); thm:sc interval '
         + ('empty' if interval is None else f'({interval[0]:+.4f}, {interval[1]:+.4f}) rad')
         + f', {"holds" if stability.theorem.holds else "does not hold"}; equilibria '
-        f'{equilibria} rad (s stable, u unstable)',
+        + equilibria_text(stability.equilibria),
         f'  model        eq:peq with I = {a.dynamics.inertia:.4g} kg m^2, mu = '
         f'{a.dynamics.viscosity:.4g} N m s/rad from theta(0): deviation RMS '
         f'{a.model_rms:.3e} rad, max {a.model_max:.3e} rad',
