@@ -1,52 +1,24 @@
 """The type hints, checked by mypy as ``colcon test`` runs the ament linters."""
 
+import importlib
+import pkgutil
 import subprocess
 import sys
 
 from conftest import REPO
 import pytest
 
-# The modules whose public functions carry full type hints, checked with the
-# settings of setup.cfg's [mypy]; what they import from the package is
-# followed silently until it joins this list.
-TYPED_MODULES = (
-    'musculo_ros/bag/format.py',
-    'musculo_ros/bag/reader.py',
-    'musculo_ros/bag/synthetic.py',
-    'musculo_ros/bag/writer.py',
-    'musculo_ros/can/bus.py',
-    'musculo_ros/can/cia406.py',
-    'musculo_ros/can/link.py',
-    'musculo_ros/can/protocols.py',
-    'musculo_ros/can/sim_encoder.py',
-    'musculo_ros/core/basin.py',
-    'musculo_ros/core/basin_rules.py',
-    'musculo_ros/core/batch.py',
-    'musculo_ros/core/config.py',
-    'musculo_ros/core/design_map.py',
-    'musculo_ros/core/design_space.py',
-    'musculo_ros/core/dynamics.py',
-    'musculo_ros/core/encoder.py',
-    'musculo_ros/core/errors.py',
-    'musculo_ros/core/fit.py',
-    'musculo_ros/core/integration.py',
-    'musculo_ros/core/model.py',
-    'musculo_ros/core/node_parameters.py',
-    'musculo_ros/core/observation.py',
-    'musculo_ros/core/onset.py',
-    'musculo_ros/core/penalty_limit.py',
-    'musculo_ros/core/ramp.py',
-    'musculo_ros/core/recorded_run.py',
-    'musculo_ros/core/recording.py',
-    'musculo_ros/core/rig_description.py',
-    'musculo_ros/core/rig_layout.py',
-    'musculo_ros/core/rig_scene.py',
-    'musculo_ros/core/sim_schedule.py',
-    'musculo_ros/core/step_measures.py',
-    'musculo_ros/core/vocabulary.py',
-    'musculo_ros/core/wire.py',
-    'musculo_ros/peers/mujoco_rig.py',
-)
+# The packages whose public functions carry full type hints, checked with the
+# settings of setup.cfg's [mypy]: every module of them, found in the source
+# tree, so that a new module is checked from its first commit. What they import
+# from the rest of the package (nodes, tools) is followed silently.
+TYPED_PACKAGES = ('core', 'can', 'bag', 'peers')
+# Modules of those packages left out of the check, each with why: none.
+UNTYPED_MODULES: dict[str, str] = {}
+TYPED_MODULES = tuple(sorted(
+    path.relative_to(REPO).as_posix()
+    for package in TYPED_PACKAGES for path in (REPO / 'musculo_ros' / package).rglob('*.py')
+    if path.relative_to(REPO).as_posix() not in UNTYPED_MODULES))
 
 
 def mypy(*paths):
@@ -61,6 +33,19 @@ def mypy(*paths):
 def test_the_typed_modules_type_check():
     status, lines = mypy(*TYPED_MODULES)
     assert status == 0, f'mypy found type errors:\n{lines}'
+
+
+def test_every_module_of_the_typed_packages_is_checked_or_excluded_with_a_reason():
+    # The package as installed (what the tests import) against the list from the
+    # source tree: each module is checked, or excluded with a reason, never both.
+    installed = {f'musculo_ros/{package}/{info.name}.py'
+                 for package in TYPED_PACKAGES
+                 for info in pkgutil.iter_modules(
+                     importlib.import_module(f'musculo_ros.{package}').__path__)}
+    assert installed, 'no module found in the typed packages'
+    assert installed <= set(TYPED_MODULES) | set(UNTYPED_MODULES)
+    assert not set(TYPED_MODULES) & set(UNTYPED_MODULES)
+    assert all(reason and (REPO / module).is_file() for module, reason in UNTYPED_MODULES.items())
 
 
 @pytest.mark.linter

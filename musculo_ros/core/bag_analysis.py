@@ -8,11 +8,15 @@ figures, the table and the fit read it. A run from a release also has a
 
 from dataclasses import dataclass, field
 import math
+from typing import Any, Optional
 
+from musculo_ros.core.config import Dynamics, RigConfig
 from musculo_ros.core.fit import FitResult
 from musculo_ros.core.integration import TensionSchedule
+from musculo_ros.core.model import RigGeometry
 from musculo_ros.core.observation import LiveVerdict, MonitorSettings, Replay
 from musculo_ros.core.recorded_run import Recording
+from musculo_ros.core.stability import Equilibrium, Interval, StabilityAnalysis
 from musculo_ros.core.vocabulary import RestingPlace, RunState, SettlingFrom
 import numpy as np
 
@@ -34,7 +38,7 @@ class Release:
     crossing_delay: float
     resolution: float
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, float]:
         return {'release_instant_s': self.instant, 'held_angle_rad': self.angle,
                 'crossing_delay_s': self.crossing_delay, 'resolution_rad': self.resolution}
 
@@ -53,16 +57,16 @@ class BagAnalysis:
     storage: str
     joint_name: str
     params_source: str
-    config: object  # RigConfig of the analysis
-    geometry: object  # RigGeometry
-    dynamics: object  # Dynamics
-    tensions: tuple  # N, the command's (final) tensions
+    config: RigConfig  # of the analysis
+    geometry: RigGeometry
+    dynamics: Dynamics
+    tensions: tuple[float, ...]  # N, the command's (final) tensions
     schedule: TensionSchedule  # s on the joint states' clock, N
     theta_d: float
     theta_d_source: str
     theta_min: float
     theta_max: float
-    stability: object  # StabilityAnalysis of theta_d under the tensions
+    stability: StabilityAnalysis  # of theta_d under the tensions
     timed_from: SettlingFrom
     t_start: float
     theta_start: float
@@ -87,29 +91,29 @@ class BagAnalysis:
     model_rms: float
     model_max: float
     recording: Recording
-    replay: Replay = None  # the monitor's core run over the recording
-    live: LiveVerdict = None  # what the live monitor said (its statuses), None: no status
-    live_differences: list = field(default_factory=list)  # between live and replay
-    fit: FitResult = None
-    notes: list = field(default_factory=list)
+    replay: Optional[Replay] = None  # the monitor's core run over the recording
+    live: Optional[LiveVerdict] = None  # what the live monitor said (its statuses), or None
+    live_differences: list[str] = field(default_factory=list)  # between live and replay
+    fit: Optional[FitResult] = None
+    notes: list[str] = field(default_factory=list)
     # (t s from the run's start, theta, omega) where the model met a joint limit
     # and its integration restarted
-    model_crossings: tuple = ()
-    release: Release = None  # a run from a release: the model starts there, at rest
+    model_crossings: tuple[tuple[float, float, float], ...] = ()
+    release: Optional[Release] = None  # a run from a release: the model starts there, at rest
 
     @property
-    def equilibria(self):
+    def equilibria(self) -> list[Equilibrium]:
         return self.stability.equilibria
 
     @property
-    def theorem_interval(self):
+    def theorem_interval(self) -> Interval:
         return self.stability.theorem.interval
 
     @property
-    def duration(self):
+    def duration(self) -> float:
         return float(self.t[-1]) if len(self.t) else 0.0
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """Return the summary as JSON-ready values, SI units in the keys."""
         stability = self.stability
         document = {
@@ -166,9 +170,9 @@ class BagAnalysis:
         return document
 
 
-def _json(value):
+def _json(value: Optional[float]) -> Optional[float]:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def _interval(interval):
+def _interval(interval: Interval) -> Optional[list[float]]:
     return None if interval is None else [float(interval[0]), float(interval[1])]

@@ -33,25 +33,30 @@ where the joint states carry effort, moved to just before the first one
 that shows it applied.
 """
 
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 import math
+from typing import Optional
 
 from musculo_ros.core.bag_analysis import BagAnalysis, Release
 from musculo_ros.core.basin_rules import resting_place
+from musculo_ros.core.config import Dynamics, RigConfig
 from musculo_ros.core.convergence import ConvergenceStateMachine
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.fit import fit_rig, Trial, usable_samples
-from musculo_ros.core.integration import simulate, TensionSchedule
-from musculo_ros.core.model import commanded_tensions
-from musculo_ros.core.observation import (compare_live, live_verdict, MonitorSettings, replay,
-                                          Setpoint, Target)
+from musculo_ros.core.fit import fit_rig, FitParameter, Trial, usable_samples
+from musculo_ros.core.integration import simulate, TensionSchedule, Trajectories
+from musculo_ros.core.model import commanded_tensions, FloatArray, RigGeometry
+from musculo_ros.core.monitor_rules import unbalanced_text
+from musculo_ros.core.observation import (compare_live, Event, live_verdict, MonitorSettings,
+                                          Replay, replay, Setpoint, Target)
 from musculo_ros.core.onset import mid_count, Onset, release_instant, shows_tensions
-from musculo_ros.core.recorded_run import sample_at
+from musculo_ros.core.recorded_run import Recording, sample_at
 from musculo_ros.core.stability import analyse
 from musculo_ros.core.step_measures import (deviation, overshoot, step_band,
                                             step_settling_time)
 from musculo_ros.core.vocabulary import RestingPlace, SettlingFrom
 import numpy as np
+import numpy.typing as npt
 
 # How far (s) before a setpoint's arrival in the bag the rig may already show it:
 # the recorder hears the setpoint and the joint states over different connections.
@@ -62,7 +67,8 @@ _ARRIVAL_SLACK = 0.5
 # The run's start and its tensions
 # --------------------------------------------------------------------------
 
-def _events(recording, config, notes):
+def _events(recording: Recording, config: RigConfig,
+            notes: list[str]) -> tuple[float, str, list[Event], list[Event]]:
     """
     Return ``(theta_d, source, given, events)``: the recording's events and those of ``config``.
 
@@ -78,7 +84,7 @@ def _events(recording, config, notes):
     else:
         theta_d, source = float(config.theta_d), 'params'
     first = float(np.min(recording.received))
-    given = [] if len(recording.theta_d_values) else [Target(first, theta_d)]
+    given: list[Event] = [] if len(recording.theta_d_values) else [Target(first, theta_d)]
     if len(recording.setpoints) == 0:
         command = commanded_tensions(config.geometry, theta_d, config.control.muscle1_tension,
                                      config.control.max_tension)
@@ -91,19 +97,21 @@ def _events(recording, config, notes):
     return theta_d, source, given, events
 
 
-def _schedule(recording, rep, notes):
+def _schedule(recording: Recording, rep: Replay, notes: list[str]) -> TensionSchedule:
     """Return the run's :class:`TensionSchedule`: the monitor's command, else the last setpoint."""
     if rep.commands:
         return TensionSchedule(np.array([at for at, _ in rep.commands]),
                                np.array([f for _, f in rep.commands]))
     # Tensions that never balanced at theta_d are no command to the monitor.
-    notes.append('the tensions do not balance at theta_d for this geometry, so the monitor '
-                 "took no command: is the parameter file the rig's?")
+    notes.append(f'{unbalanced_text()}, so the monitor took no command: is the parameter '
+                 "file the rig's?")
     times = recording.on_joint_clock(recording.setpoint_received[-1:])
     return TensionSchedule(times, recording.setpoints[-1:].copy())
 
 
-def _place_changes(recording, geometry, dynamics, schedule, onset_index, tolerance):
+def _place_changes(recording: Recording, geometry: RigGeometry, dynamics: Dynamics,
+                   schedule: TensionSchedule, onset_index: int,
+                   tolerance: float) -> TensionSchedule:
     """
     Move each later change of tension to when the joint states say it acted.
 
@@ -137,19 +145,21 @@ def _place_changes(recording, geometry, dynamics, schedule, onset_index, toleran
     return TensionSchedule(times[order], schedule.tensions[order])
 
 
-def _change_time(geometry, dynamics, interval, theta0, omega0, omega1, old, new):
+def _change_time(geometry: RigGeometry, dynamics: Dynamics, interval: FloatArray,
+                 theta0: float, omega0: float, omega1: float, old: npt.ArrayLike,
+                 new: npt.ArrayLike) -> float:
     """Return when in ``interval`` (two stamps) tensions ``old`` became ``new``."""
-    ends = []
+    ends: list[float] = []
     for tensions in (old, new):
         constant = TensionSchedule(np.array([-math.inf]), np.asarray(tensions)[None, :])
         model = simulate(geometry, dynamics, constant, interval, theta0, omega0)
-        ends.append(model.omega[0, -1])
+        ends.append(float(model.omega[0, -1]))
     spread = ends[1] - ends[0]
     share = 0.5 if spread == 0.0 else 1.0 - (omega1 - ends[0]) / spread
     return float(interval[0] + min(max(share, 0.0), 1.0) * (interval[1] - interval[0]))
 
 
-def _end_speed(t, theta, settings):
+def _end_speed(t: FloatArray, theta: FloatArray, settings: MonitorSettings) -> float:
     """
     Return how fast (rad/s) the link moved over the last ``settle_window`` of the record.
 
@@ -168,41 +178,48 @@ def _end_speed(t, theta, settings):
 # A release: where the run starts
 # --------------------------------------------------------------------------
 
-def _from_rest(geometry, dynamics, tensions, start, t):
+def _from_rest(geometry: RigGeometry, dynamics: Dynamics, tensions: npt.ArrayLike,
+               start: tuple[float, float], t: npt.ArrayLike) -> Trajectories:
     """Return the model's Trajectories at ``t`` from rest at ``start`` = (instant, angle)."""
     instant, angle = start
-    t = np.asarray(t, dtype=float)
+    times = np.asarray(t, dtype=float)
     schedule = TensionSchedule.constant(tensions)
-    after = t >= instant
+    after = times >= instant
     if not np.any(after):
         model = simulate(geometry, dynamics, schedule, [instant], angle, 0.0)
-        held = np.full((1, len(t)), angle)
-        return replace(model, t=t, theta=held, omega=np.zeros_like(held))
-    model = simulate(geometry, dynamics, schedule, t[after], angle, 0.0, start_time=instant)
+        held = np.full((1, len(times)), angle)
+        return replace(model, t=times, theta=held, omega=np.zeros_like(held))
+    model = simulate(geometry, dynamics, schedule, times[after], angle, 0.0,
+                     start_time=instant)
     # Before the release the link is held at rest.
     theta = np.concatenate([np.full((1, int(np.count_nonzero(~after))), angle), model.theta], 1)
     omega = np.concatenate([np.zeros((1, int(np.count_nonzero(~after)))), model.omega], 1)
-    return replace(model, t=t, theta=theta, omega=omega)
+    return replace(model, t=times, theta=theta, omega=omega)
 
 
-def _release(recording, geometry, dynamics, tensions, held, departure, crossing, settings):
+def _release(recording: Recording, geometry: RigGeometry, dynamics: Dynamics,
+             tensions: npt.ArrayLike, held: float, departure: int, crossing: int,
+             settings: MonitorSettings) -> tuple[float, float]:
     """Return (instant s, angle rad) of the release: see :func:`.onset.release_instant`."""
-    held = float(mid_count(held, settings.resolution, settings.direction))
+    middle = float(mid_count(held, settings.resolution, settings.direction))
 
-    def theta_from_rest(instant, times):
-        return _from_rest(geometry, dynamics, tensions, (instant, held), times).theta[0]
+    def theta_from_rest(instant: float, times: FloatArray) -> FloatArray:
+        return _from_rest(geometry, dynamics, tensions, (instant, middle), times).theta[0]
 
     instant = release_instant(recording.t, recording.theta, departure, crossing,
                               settings.resolution, theta_from_rest, settings.direction)
-    return instant, held
+    return instant, middle
 
 
 # --------------------------------------------------------------------------
 # Everything at once
 # --------------------------------------------------------------------------
 
-def analyse_recording(recording, config, settings=None, fit=(), params_source='defaults',
-                      fit_progress=None):
+def analyse_recording(recording: Recording, config: RigConfig,
+                      settings: Optional[MonitorSettings] = None,
+                      fit: Sequence[FitParameter] = (), params_source: str = 'defaults',
+                      fit_progress: Optional[Callable[[int, float], None]] = None
+                      ) -> BagAnalysis:
     """
     Measure a :class:`Recording` against ``config`` (a RigConfig); return a :class:`BagAnalysis`.
 
@@ -225,8 +242,11 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
     rep = replay(given + events, config, settings)
     tracker = rep.core.tracker
     schedule = _schedule(recording, rep, notes)
-    stability = tracker.analysis if rep.commands else analyse(
-        config, theta_d=theta_d, tensions=schedule.tensions[-1], with_stable_set=False)
+    # With a command the monitor took, its analysis; else that of the last setpoint.
+    stability = tracker.analysis
+    if not rep.commands or stability is None:
+        stability = analyse(config, theta_d=theta_d, tensions=schedule.tensions[-1],
+                            with_stable_set=False)
     machine = tracker.machine
     if machine is None:
         notes.append('the start of the run is not seen in the joint states (no effort showing '
@@ -258,10 +278,12 @@ def analyse_recording(recording, config, settings=None, fit=(), params_source='d
                              settings.tolerance, settings.rest_velocity)
     at_rest = ended_at not in (RestingPlace.MOVING, RestingPlace.UNKNOWN)
     released = None
-    if machine.onset.settling_from is SettlingFrom.RELEASE and settings.resolution > 0.0:
+    held = machine.onset.held  # a release's (RELEASE onsets have it)
+    if (machine.onset.settling_from is SettlingFrom.RELEASE and held is not None
+            and settings.resolution > 0.0):
         # A link let go at rest: the model starts where the run really starts, at rest at
         # the held count's middle, at the release instant the departure's samples tell.
-        released = _release(recording, geometry, dynamics, tensions, machine.onset.held.theta,
+        released = _release(recording, geometry, dynamics, tensions, held.theta,
                             index, index + len(machine.onset.replay), settings)
         model = _from_rest(geometry, dynamics, tensions, released, t)
     else:

@@ -21,15 +21,26 @@ Two layers:
 No ROS here: everything is plain numpy/scipy on a :class:`RigGeometry`.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 import math
+from typing import Any, Optional, TYPE_CHECKING
 
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.model import (internal_force, potential, potential_slope, SEGMENTS,
-                                    stiffness, tensions_positive)
+from musculo_ros.core.model import (FloatArray, internal_force, potential, potential_slope,
+                                    RigGeometry, SEGMENTS, stiffness, tensions_positive)
 from musculo_ros.core.vocabulary import EquilibriumKind, ExactVerdict
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import brentq
+
+if TYPE_CHECKING:  # config imports this module (resolve_theta0): a name for the hints only
+    from musculo_ros.core.config import RigConfig
+
+# An open interval (lo, hi) of angles (rad); None where it is empty.
+Interval = Optional[tuple[float, float]]
 
 # Default theta0 sits this fraction inside the bound of theta01.
 _THETA0_DEFAULT_FRACTION = 0.999
@@ -41,13 +52,13 @@ _GRID_POINTS = 4001
 # The paper's sufficient condition
 # --------------------------------------------------------------------------
 
-def theta0_bound(geometry):
+def theta0_bound(geometry: RigGeometry) -> float:
     """Upper bound of theta0 in theta01: ``min(2 min(alpha_21, alpha_22) - pi, pi/4)``."""
     alpha = geometry.alphas()
-    return min(2.0 * min(alpha[2], alpha[3]) - math.pi, math.pi / 4.0)
+    return float(min(2.0 * min(alpha[2], alpha[3]) - math.pi, math.pi / 4.0))
 
 
-def resolve_theta0(geometry, theta0=None):
+def resolve_theta0(geometry: RigGeometry, theta0: Optional[float] = None) -> float:
     """
     Return the theta0 to use: ``theta0`` checked against theta01, or the default.
 
@@ -65,13 +76,13 @@ def resolve_theta0(geometry, theta0=None):
     return float(theta0)
 
 
-def positive_tension_interval(geometry, theta0):
+def positive_tension_interval(geometry: RigGeometry, theta0: float) -> tuple[float, float]:
     """Theta_0 of ifpcond (prop:ifp): ``(-theta0, pi - 2 max(alpha_11, alpha_12))``."""
     alpha = geometry.alphas()
-    return (-theta0, math.pi - 2.0 * max(alpha[0], alpha[1]))
+    return (-theta0, float(math.pi - 2.0 * max(alpha[0], alpha[1])))
 
 
-def lemma_interval(geometry, segment, theta0):
+def lemma_interval(geometry: RigGeometry, segment: int, theta0: float) -> Interval:
     """
     Theta_ij of lem:1 (eq:lem41, i = 1) or lem:2 (eq:lem42, i = 2), or None.
 
@@ -99,10 +110,10 @@ def lemma_interval(geometry, segment, theta0):
             return None
         lo = -theta0
         hi = 2.0 * (math.pi - gamma - alpha)
-    return (lo, hi) if lo < hi else None
+    return (float(lo), float(hi)) if lo < hi else None
 
 
-def intersect(intervals):
+def intersect(intervals: Iterable[Interval]) -> Interval:
     """Intersection of open intervals (lo, hi); None if any is None or it is empty."""
     lo, hi = -math.inf, math.inf
     for interval in intervals:
@@ -112,14 +123,15 @@ def intersect(intervals):
     return (lo, hi) if lo < hi else None
 
 
-def theorem_interval(geometry, theta0):
+def theorem_interval(geometry: RigGeometry, theta0: float) -> Interval:
     """Return the set thm:sc guarantees, ``Theta_0 & Theta_11 & ... & Theta_22``."""
-    pieces = [positive_tension_interval(geometry, theta0)]
+    pieces: list[Interval] = [positive_tension_interval(geometry, theta0)]
     pieces += [lemma_interval(geometry, k, theta0) for k in range(len(SEGMENTS))]
     return intersect(pieces)
 
 
-def theorem_holds(geometry, theta_d, interval):
+def theorem_holds(geometry: RigGeometry, theta_d: npt.ArrayLike,
+                  interval: Interval) -> npt.NDArray[np.bool_]:
     """
     Return the verdict of thm:sc, vectorised over ``theta_d``: booleans of its shape.
 
@@ -133,8 +145,8 @@ def theorem_holds(geometry, theta_d, interval):
     _, slopes, curvatures = geometry.segment_length_derivatives(theta_d)
     dq1 = slopes[..., 0] + slopes[..., 1]
     dq2 = slopes[..., 2] + slopes[..., 3]
-    return ((interval[0] < theta_d) & (theta_d < interval[1])
-            & np.all(curvatures > 0.0, axis=-1) & (dq2 > 0.0) & (dq1 < 0.0))
+    return np.asarray((interval[0] < theta_d) & (theta_d < interval[1])
+                      & np.all(curvatures > 0.0, axis=-1) & (dq2 > 0.0) & (dq1 < 0.0))
 
 
 @dataclass
@@ -144,16 +156,16 @@ class TheoremCheck:
     theta_d: float
     theta0: float
     theta0_bound: float
-    positive_tension_interval: tuple
+    positive_tension_interval: tuple[float, float]
     positive_tension: bool
-    lemma_intervals: list
-    lemma_holds: list
-    interval: tuple
-    curvature_at_target: list
-    lemma_counterexamples: list
+    lemma_intervals: list[Interval]
+    lemma_holds: list[bool]
+    interval: Interval
+    curvature_at_target: list[float]
+    lemma_counterexamples: list[str]
     holds: bool
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         return {
             'holds': self.holds,
             'interval': _interval_json(self.interval),
@@ -172,7 +184,8 @@ class TheoremCheck:
         }
 
 
-def check_theorem(geometry, theta_d, theta0=None):
+def check_theorem(geometry: RigGeometry, theta_d: float,
+                  theta0: Optional[float] = None) -> TheoremCheck:
     """
     Check thm:sc at ``theta_d``, soundly.
 
@@ -209,12 +222,12 @@ class Linearisation:
     """``I x'' + mu x' + K x = 0`` about an equilibrium with stiffness K = P''."""
 
     stiffness: float
-    eigenvalues: tuple
+    eigenvalues: tuple[complex, ...]
     damping_ratio: float
     natural_frequency: float
     time_constant: float
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         return {
             'stiffness': self.stiffness,
             'eigenvalues': [[z.real, z.imag] for z in self.eigenvalues],
@@ -224,7 +237,7 @@ class Linearisation:
         }
 
 
-def linearise(inertia, viscosity, stiffness_value):
+def linearise(inertia: float, viscosity: float, stiffness_value: float) -> Linearisation:
     """
     Eigenvalues, damping ratio, natural frequency and time constant of the linearisation.
 
@@ -232,8 +245,8 @@ def linearise(inertia, viscosity, stiffness_value):
     eigenvalues lie in the open left half plane; ``damping_ratio`` and
     ``natural_frequency`` are NaN unless the stiffness is positive.
     """
-    roots = np.roots([inertia, viscosity, stiffness_value]).astype(complex)
-    roots = tuple(sorted(roots, key=lambda z: (z.real, z.imag)))
+    roots = tuple(sorted((complex(z) for z in np.roots([inertia, viscosity, stiffness_value])),
+                         key=lambda z: (z.real, z.imag)))
     if stiffness_value > 0.0:
         natural = math.sqrt(stiffness_value / inertia)
         zeta = viscosity / (2.0 * math.sqrt(inertia * stiffness_value))
@@ -244,7 +257,8 @@ def linearise(inertia, viscosity, stiffness_value):
     return Linearisation(float(stiffness_value), roots, zeta, natural, tau)
 
 
-def verdict(stiffness_value, tensions, geometry):
+def verdict(stiffness_value: float, tensions: npt.ArrayLike,
+            geometry: RigGeometry) -> ExactVerdict:
     """
     Return the :class:`ExactVerdict`: asymptotically stable if P'' > 0, unstable if < 0.
 
@@ -268,12 +282,13 @@ class Equilibrium:
     kind: EquilibriumKind  # interior (<J, F> = 0) or joint_limit (resting on the penalty)
     stiffness: float
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         return {'theta': self.theta, 'stable': self.stable, 'kind': self.kind.value,
                 'stiffness': self.stiffness}
 
 
-def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
+def equilibria(geometry: RigGeometry, tensions: npt.ArrayLike, theta_min: float, theta_max: float,
+               penalty_epsilon: Optional[float] = None) -> list[Equilibrium]:
     """
     Every equilibrium of the tensions F in the joint range, with its stability.
 
@@ -288,12 +303,12 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
     if not np.any(tensions):
         return []  # a limp rig: every angle is at rest, none is an equilibrium of note
 
-    def slope(theta):
+    def slope(theta: float) -> float:
         return float(potential_slope(geometry, theta, tensions))
 
     grid = np.linspace(theta_min, theta_max, _GRID_POINTS)
     values = potential_slope(geometry, grid, tensions)
-    roots = []
+    roots: list[float] = []
     for k in range(len(grid) - 1):
         if values[k] == 0.0:
             roots.append(float(grid[k]))
@@ -301,7 +316,7 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
             roots.append(brentq(slope, grid[k], grid[k + 1], xtol=1e-14, rtol=1e-14))
     if values[-1] == 0.0:
         roots.append(float(grid[-1]))
-    found = []
+    found: list[Equilibrium] = []
     for root in roots:
         k_value = float(stiffness(geometry, root, tensions))
         found.append(Equilibrium(root, k_value > 0.0, EquilibriumKind.INTERIOR, k_value))
@@ -322,7 +337,8 @@ def equilibria(geometry, tensions, theta_min, theta_max, penalty_epsilon=None):
     return found
 
 
-def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
+def basin(geometry: RigGeometry, theta_d: float, tensions: npt.ArrayLike, theta_min: float,
+          theta_max: float, found_equilibria: Iterable[Equilibrium]) -> tuple[Interval, float]:
     """
     Basin of theta_d estimated from the energy V = I omega^2 / 2 + P(theta).
 
@@ -352,7 +368,8 @@ def basin(geometry, theta_d, tensions, theta_min, theta_max, found_equilibria):
     return (lo, hi), (min(heights) if heights else math.inf)
 
 
-def exact_criterion(geometry, theta_d, muscle1_tension):
+def exact_criterion(geometry: RigGeometry, theta_d: npt.ArrayLike, muscle1_tension: float
+                    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
     """
     Evaluate the exact criterion at ``theta_d`` under its own v(theta_d), vectorised.
 
@@ -366,20 +383,21 @@ def exact_criterion(geometry, theta_d, muscle1_tension):
     return forces, tensions_positive(forces), curvature
 
 
-def exact_stable_set(geometry, muscle1_tension, theta_min, theta_max):
+def exact_stable_set(geometry: RigGeometry, muscle1_tension: float, theta_min: float,
+                     theta_max: float) -> list[tuple[float, float]]:
     """
     Return the theta_d in the joint range where v(theta_d) > 0 and P''(theta_d) > 0.
 
     Returned as a list of closed intervals [lo, hi]; the ends are found by
     bisection on the predicate to 1e-12 rad.
     """
-    def predicate(theta):
+    def predicate(theta: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         _, positive, curvature = exact_criterion(geometry, theta, muscle1_tension)
-        return positive & (curvature > 0.0)
+        return np.asarray(positive & (curvature > 0.0))
 
     grid = np.linspace(theta_min, theta_max, _GRID_POINTS)
     mask = predicate(grid)
-    intervals = []
+    intervals: list[tuple[float, float]] = []
     k = 0
     while k < len(grid):
         if not mask[k]:
@@ -395,7 +413,7 @@ def exact_stable_set(geometry, muscle1_tension, theta_min, theta_max):
     return intervals
 
 
-def _bisect_edge(predicate, outside, inside):
+def _bisect_edge(predicate: Callable[[float], Any], outside: float, inside: float) -> float:
     for _ in range(200):
         if abs(inside - outside) < 1e-12:
             break
@@ -416,20 +434,20 @@ class StabilityAnalysis:
     """The whole analysis of theta_d under constant tensions."""
 
     theta_d: float
-    tensions: tuple
+    tensions: tuple[float, ...]
     tensions_positive: bool
     theorem: TheoremCheck
     stiffness: float
     slope_at_target: float
     exact_verdict: ExactVerdict
     linearisation: Linearisation
-    equilibria: list
-    basin: tuple
+    equilibria: list[Equilibrium]
+    basin: Interval
     energy_margin: float
-    stable_intervals: list = field(default_factory=list)
+    stable_intervals: list[tuple[float, float]] = field(default_factory=list)
     theorem_coverage: float = math.nan
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         return {
             'theta_d': self.theta_d,
             'tensions': list(self.tensions),
@@ -450,7 +468,9 @@ class StabilityAnalysis:
         }
 
 
-def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
+def analyse(config: RigConfig, theta_d: Optional[float] = None,
+            tensions: Optional[npt.ArrayLike] = None,
+            with_stable_set: bool = True) -> StabilityAnalysis:
     """
     Analyse ``theta_d`` of a :class:`musculo_ros.core.config.RigConfig`.
 
@@ -462,9 +482,8 @@ def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
     """
     geometry, dynamics = config.geometry, config.dynamics
     theta_d = config.theta_d if theta_d is None else float(theta_d)
-    if tensions is None:
-        tensions = internal_force(geometry, theta_d, config.control.muscle1_tension)
-    tensions = np.asarray(tensions, dtype=float)
+    tensions = np.asarray(internal_force(geometry, theta_d, config.control.muscle1_tension)
+                          if tensions is None else tensions, dtype=float)
     theorem = check_theorem(geometry, theta_d, config.analysis_theta0)
     k_value = float(stiffness(geometry, theta_d, tensions))
     found = equilibria(geometry, tensions, dynamics.theta_min, dynamics.theta_max,
@@ -490,7 +509,7 @@ def analyse(config, theta_d=None, tensions=None, with_stable_set=True):
     return result
 
 
-def _coverage(theorem_iv, stable_intervals):
+def _coverage(theorem_iv: Interval, stable_intervals: Sequence[tuple[float, float]]) -> float:
     total = sum(hi - lo for lo, hi in stable_intervals)
     if total <= 0.0:
         return math.nan
@@ -501,13 +520,13 @@ def _coverage(theorem_iv, stable_intervals):
     return covered / total
 
 
-def _inside(value, interval):
+def _inside(value: float, interval: Interval) -> bool:
     return bool(interval is not None and interval[0] < value < interval[1])
 
 
-def _interval_json(interval):
+def _interval_json(interval: Interval) -> Optional[list[float]]:
     return None if interval is None else [float(interval[0]), float(interval[1])]
 
 
-def _finite_or_none(value):
+def _finite_or_none(value: float) -> Optional[float]:
     return float(value) if math.isfinite(value) else None
