@@ -5,6 +5,7 @@ import importlib
 import json
 import pathlib
 import pkgutil
+import re
 import subprocess
 import sys
 
@@ -23,27 +24,18 @@ ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
                'builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs', 'std_srvs')
 # And the bag library: bags are read and written in musculo_ros.bag only.
 BAG_LIBRARIES = ('rosbags', 'mcap')
-CORE_MODULES = ('bag_analysis', 'basin', 'basin_rules', 'batch', 'config', 'convergence',
-                'design_map', 'design_space', 'dynamics', 'encoder', 'errors', 'fit',
-                'integration', 'model',
-                'monitor_rules', 'node_parameters', 'observation', 'onset', 'penalty_limit',
-                'ramp', 'recorded_run', 'recording', 'rig_description', 'rig_layout', 'rig_scene',
-                'run_analysis', 'sim_schedule', 'stability', 'step_measures', 'vocabulary', 'wire')
-BAG_MODULES = ('format', 'reader', 'synthetic', 'writer')
-CAN_MODULES = ('bus', 'cia406', 'link', 'protocols', 'sim_encoder')
-PEER_MODULES = ('mujoco_rig',)
-NODE_MODULES = ('commander', 'encoder_driver', 'entry_points', 'foxglove_view', 'node_support',
-                'recorder', 'rig_view', 'shutdown', 'sim_rig', 'stability_monitor', 'topics')
-TOOL_MODULES = ('analyze_bag', 'arguments', 'basin_map', 'closed_loop', 'closed_loop_demo',
-                'domains', 'figures', 'output_files', 'progress', 'rig_description',
-                'stability_map', 'stability_report', 'view_snapshot')
-TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config',
-                       'monitor_rules', 'ramp', 'encoder', 'batch', 'basin', 'penalty_limit',
-                       'recording', 'rig_layout', 'design_map', 'run_analysis',
-                       'node_parameters', 'sim_schedule', 'integration', 'fit', 'vocabulary',
-                       'basin_rules', 'onset', 'wire', 'recorded_run', 'bag_analysis',
-                       'observation', 'step_measures', 'rig_description', 'rig_scene',
-                       'design_space')
+# Every subpackage: each module of them is checked below, found in the package
+# itself, so that a new module cannot be left out of any check.
+PACKAGES = (musculo_ros.core, musculo_ros.can, musculo_ros.bag, musculo_ros.peers,
+            musculo_ros.nodes, musculo_ros.tools)
+# The modules without a test file of their own, and why.
+UNTESTED = {
+    'musculo_ros.core.errors': 'one exception class, tested where each module raises it',
+    'musculo_ros.nodes.node_support': "the nodes' shared plumbing, tested through every node",
+}
+# The module table: a line per module, its path first, its test file last.
+LAYOUT = REPO / 'docs' / 'layout.md'
+LAYOUT_LINE = re.compile(r'^musculo_ros/(\w+)/(\w+)\.py\s.*?(?:\s(test/test_\w+\.py))?\s*$')
 
 # Run in a fresh interpreter: make the ROS stack (and what else is BLOCKED)
 # unimportable, import every module of PACKAGES, then show that the block
@@ -106,6 +98,22 @@ def modules_of(package):
     return sorted(info.name for info in pkgutil.iter_modules(package.__path__))
 
 
+def every_module():
+    """Return the full names of every module of PACKAGES."""
+    return [f'{package.__name__}.{m}' for package in PACKAGES for m in modules_of(package)]
+
+
+def layout_table():
+    """Return ``{module: its test file or None}`` of the module table of docs/layout.md."""
+    table = {}
+    for line in LAYOUT.read_text().splitlines():
+        match = LAYOUT_LINE.match(line)
+        if match:
+            package, module, test = match.groups()
+            table[f'musculo_ros.{package}.{module}'] = test
+    return table
+
+
 def test_the_core_the_can_codecs_and_the_peers_import_without_ros_or_the_bag_library():
     packages = (musculo_ros.core, musculo_ros.can, musculo_ros.peers)
     result = run_python(WITHOUT_ROS.format(blocked=ROS_MODULES + BAG_LIBRARIES,
@@ -114,9 +122,6 @@ def test_the_core_the_can_codecs_and_the_peers_import_without_ros_or_the_bag_lib
     imported = set(result['imported'])
     assert imported == {f'{package.__name__}.{m}' for package in packages
                         for m in modules_of(package)}
-    assert {f'musculo_ros.core.{m}' for m in CORE_MODULES} <= imported
-    assert {f'musculo_ros.can.{m}' for m in CAN_MODULES} <= imported
-    assert {f'musculo_ros.peers.{m}' for m in PEER_MODULES} <= imported
     assert result['nodes_blocked'], 'the block let musculo_ros.nodes.topics import ROS'
 
 
@@ -125,7 +130,6 @@ def test_the_bag_layer_imports_without_ros():
     assert result['already'] == []
     assert set(result['imported']) == {f'musculo_ros.bag.{m}'
                                        for m in modules_of(musculo_ros.bag)}
-    assert {f'musculo_ros.bag.{m}' for m in BAG_MODULES} <= set(result['imported'])
     assert result['nodes_blocked']
 
 
@@ -142,13 +146,12 @@ def test_the_wire_contracts_parsers_import_no_message_package():
     assert outside and all(name.startswith('musculo_ros.core.') for name in outside), outside
 
 
-def test_the_packages_hold_the_modules_of_the_layout():
-    assert set(CORE_MODULES) <= set(modules_of(musculo_ros.core))
-    assert set(CAN_MODULES) <= set(modules_of(musculo_ros.can))
-    assert set(BAG_MODULES) <= set(modules_of(musculo_ros.bag))
-    assert set(PEER_MODULES) <= set(modules_of(musculo_ros.peers))
-    assert set(NODE_MODULES) <= set(modules_of(musculo_ros.nodes))
-    assert set(TOOL_MODULES) <= set(modules_of(musculo_ros.tools))
+def test_the_layout_names_every_module_of_the_packages_and_no_other():
+    # docs/layout.md's table is the map of the package: a module added or
+    # removed must be added to it or taken out of it.
+    table, modules = set(layout_table()), set(every_module())
+    assert modules - table == set(), f'modules missing from {LAYOUT.name}'
+    assert table - modules == set(), f'{LAYOUT.name} names modules that do not exist'
 
 
 @pytest.mark.parametrize('name', [f'musculo_ros.nodes.{m}' for m in modules_of(musculo_ros.nodes)]
@@ -163,25 +166,15 @@ def test_the_entry_points_stay_light():
     assert run_python(LIGHT)['heavy'] == []
 
 
-@pytest.mark.parametrize('module', TESTED_CORE_MODULES)
-def test_core_modules_have_their_test_files(module):
-    assert module in modules_of(musculo_ros.core)
-    assert (REPO / 'test' / f'test_{module}.py').is_file()
+@pytest.mark.parametrize('module', [m for m in every_module() if m not in UNTESTED])
+def test_every_module_has_its_test_file(module):
+    test = f'test/test_{module.rpartition(".")[2]}.py'
+    assert (REPO / test).is_file()
+    # And the layout's table names it.
+    assert layout_table().get(module) == test
 
 
-@pytest.mark.parametrize('module', ('cia406', 'protocols', 'bus', 'link', 'sim_encoder'))
-def test_can_modules_have_their_test_files(module):
-    assert module in modules_of(musculo_ros.can)
-    assert (REPO / 'test' / f'test_{module}.py').is_file()
-
-
-@pytest.mark.parametrize('module', BAG_MODULES)
-def test_bag_modules_have_their_test_files(module):
-    assert module in modules_of(musculo_ros.bag)
-    assert (REPO / 'test' / f'test_{module}.py').is_file()
-
-
-@pytest.mark.parametrize('module', PEER_MODULES)
-def test_peer_modules_have_their_test_files(module):
-    assert module in modules_of(musculo_ros.peers)
-    assert (REPO / 'test' / f'test_{module}.py').is_file()
+@pytest.mark.parametrize('module', sorted(UNTESTED))
+def test_the_modules_without_a_test_file_exist_and_have_none(module):
+    assert module in every_module()
+    assert not (REPO / 'test' / f'test_{module.rpartition(".")[2]}.py').is_file()
