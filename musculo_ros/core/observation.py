@@ -274,7 +274,20 @@ def _note(result: Replay, change: Change, stamp: float) -> None:
 
 
 def replay(events: Iterable[Event], config: RigConfig, settings: MonitorSettings) -> Replay:
-    """Run a :class:`MonitorCore` over ``events`` in receive order; return its :class:`Replay`."""
+    """
+    Run a :class:`MonitorCore` over ``events`` in receive order; return its :class:`Replay`.
+
+    Everything the monitor decides is replayed but staleness
+    (:meth:`MonitorCore.check_stale`), which cannot be honestly: the live
+    monitor times ``stale_timeout`` on its own steady clock, which no bag
+    holds. The receive times are the recorder's node clock: sim time on
+    ``use_sim_time``, which stops with ``/clock`` (no gap where the live
+    monitor saw one) and runs at ``real_time_factor`` (gaps scaled); and,
+    on wall time too, they are when the recorder heard each message, not
+    the monitor, so a gap near the timeout falls either side. A live run
+    that went stale and came back as a new one shows up in
+    :func:`compare_live` as a difference of run and states.
+    """
     core = MonitorCore(config, settings)
     result = Replay(core)
     stamps: list = []
