@@ -26,8 +26,8 @@ from typing import Iterable, Mapping, Optional, Sequence, Union
 from musculo_ros.core.config import check_value, RigConfig
 from musculo_ros.core.convergence import ConvergenceTracker
 from musculo_ros.core.monitor_rules import (classify_command, CommandKind,
-                                            level_and_message, MismatchWatch, several_sources,
-                                            status_values)
+                                            level_and_message, MismatchWatch, settled_text,
+                                            several_sources, status_values)
 from musculo_ros.core.node_parameters import MONITOR_PARAMETERS, specs
 from musculo_ros.core.onset import JointSample, resolution_warning
 from musculo_ros.core.stability import analyse, StabilityAnalysis
@@ -65,17 +65,22 @@ Event = Union[Target, Setpoint, Joint]
 
 @dataclass(frozen=True)
 class MonitorSettings:
-    """The stability monitor's parameters that decide a run (defaults: the monitor's)."""
+    """
+    The stability monitor's parameters that decide a run.
+
+    No field has a default: :meth:`from_parameters` takes each from the
+    monitor's parameter specs, the one home of their defaults.
+    """
 
     tolerance: float
     settle_window: float
     rest_velocity: float
     effort_tolerance: float
     release_threshold: float
-    stale_timeout: float = 1.0
-    resolution: float = 0.0  # rad, one count of the encoder (0: exact)
+    stale_timeout: float
+    resolution: float  # rad, one count of the encoder (0: exact)
     # The encoder's direction: which way from the angle a floor-quantised reading lies.
-    direction: int = 1
+    direction: int
 
     @classmethod
     def from_parameters(cls, values: Optional[Mapping[str, object]] = None
@@ -207,7 +212,7 @@ class MonitorCore:
         tracker = self.tracker
         detail = ''
         if change.after is RunState.CONVERGED:
-            detail = f' after {tracker.settling_time:.3f} s (from the {tracker.settling_from})'
+            detail = ' ' + settled_text(tracker.settling_time, tracker.settling_from)
         elif change.after is RunState.DIVERGED:
             detail = f': at {tracker.theta:+.6f} rad, {tracker.resting_place().phrase}'
         elif change.after is RunState.STALE:
@@ -269,7 +274,20 @@ def _note(result: Replay, change: Change, stamp: float) -> None:
 
 
 def replay(events: Iterable[Event], config: RigConfig, settings: MonitorSettings) -> Replay:
-    """Run a :class:`MonitorCore` over ``events`` in receive order; return its :class:`Replay`."""
+    """
+    Run a :class:`MonitorCore` over ``events`` in receive order; return its :class:`Replay`.
+
+    Everything the monitor decides is replayed but staleness
+    (:meth:`MonitorCore.check_stale`), which cannot be honestly: the live
+    monitor times ``stale_timeout`` on its own steady clock, which no bag
+    holds. The receive times are the recorder's node clock: sim time on
+    ``use_sim_time``, which stops with ``/clock`` (no gap where the live
+    monitor saw one) and runs at ``real_time_factor`` (gaps scaled); and,
+    on wall time too, they are when the recorder heard each message, not
+    the monitor, so a gap near the timeout falls either side. A live run
+    that went stale and came back as a new one shows up in
+    :func:`compare_live` as a difference of run and states.
+    """
     core = MonitorCore(config, settings)
     result = Replay(core)
     stamps: list = []
