@@ -18,6 +18,9 @@ import pytest
 SWEEP = ['--range', 'd1', '0.1', '0.3', '--range', 'd2', '0.1', '0.3', '--designs', '12',
          '--seed', '5', '--angles', '40', '--robustness', '12', '--t-end', '6']
 WAIT = 120.0  # s: a guard against a hung sweep on a loaded machine, no timing asserted
+# The tests that start a LocalCluster (worker processes) carry the marker `cluster`
+# (pytest.ini): `make test` runs them; `pytest -m cluster` selects them, `-m 'not cluster'`
+# leaves them out.
 
 
 def _prepared(out, *extra):
@@ -53,6 +56,7 @@ def serial(tmp_path_factory):
     return out
 
 
+@pytest.mark.cluster
 def test_the_results_on_dask_equal_a_serial_run_on_the_same_seed(client, serial, tmp_path):
     args, spec, designs = _prepared(tmp_path)
     chunks = list(range(len(design_sweep.chunk_bounds(len(designs), 3))))
@@ -61,6 +65,7 @@ def test_the_results_on_dask_equal_a_serial_run_on_the_same_seed(client, serial,
     assert _dataset_text(tmp_path) == _dataset_text(serial)
 
 
+@pytest.mark.cluster
 def test_a_worker_killed_mid_sweep_is_replaced_and_the_results_are_complete(
         client, serial, tmp_path):
     args, spec, designs = _prepared(tmp_path)
@@ -92,6 +97,7 @@ def _children(pid):
         return []
 
 
+@pytest.mark.cluster
 def test_a_resume_after_sigint_gives_the_dataset_of_an_uninterrupted_run(serial, tmp_path):
     out = tmp_path / 'sweep'
     command = [executable('design_sweep'), *SWEEP, '--out', str(out), '--chunk', '1',
