@@ -51,6 +51,7 @@ bench: build
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py
 	$(IN_INSTALL) python bench/bench_batch.py
 	$(IN_INSTALL) python bench/bench_mujoco.py
+	$(IN_INSTALL) python bench/bench_design_sweep.py
 	$(IN_INSTALL) python bench/readme_tables.py
 	$(IN_INSTALL) python scripts/gen_docs.py
 

@@ -4,8 +4,8 @@ Print the speed tables, in Markdown, from the benchmarks' results file.
     python bench/readme_tables.py [bench/results.json]
 
 Each section of the file (written by ``bench/bench_model.py``,
-``bench/bench_sim_rig.py``, ``bench/bench_closed_loop_load.py`` and
-``bench/bench_encoder_driver.py``) gives
+``bench/bench_sim_rig.py``, ``bench/bench_closed_loop_load.py``,
+``bench/bench_encoder_driver.py`` and the other ``bench/bench_*.py``) gives
 one table, under a line naming the benchmark, the machine and the date of
 the measurement. A section that is missing is left out with a note on
 stderr, as is a warning for a run shorter than the benchmark's default
@@ -24,7 +24,7 @@ from results import DEFAULT_PATH, read_results
 # Settings below which a run is only a check, not a figure to publish.
 FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0),
              'encoder_driver': ('duration_s', 60.0), 'rig_view': ('duration_s', 30.0),
-             'rig_view_foxglove': ('duration_s', 30.0)}
+             'rig_view_foxglove': ('duration_s', 30.0), 'design_sweep': ('designs', 48)}
 # Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
 BUSY_OTHERS = 10.0
 CONFIGURATION_TITLES = {
@@ -455,10 +455,59 @@ def _steps_of(section, step):
                 yield integrator, row
 
 
+def design_sweep_table(section):
+    """Return the lines of the design_sweep tables: 1 and 2 workers, and the projection."""
+    settings, best = section['settings'], section['best']
+    rows = [
+        f'`bench/bench_design_sweep.py` (the first {settings["designs"]} Sobol designs of '
+        f'the default design space on `{settings["case"]}`, {settings["robustness"]} '
+        f'perturbed rigs each, {settings["t_end_s"]:g} s; the tool\'s default chunk of '
+        f'{settings["chunk"]} designs, {settings["tasks"]} tasks; an embedded '
+        '`LocalCluster(processes=True)`, one thread a worker, on started workers; best of '
+        f'{settings["repeats"]}) on {machine_line(section)}:',
+        '',
+        '| workers | wall | designs/s | trajectories/s | Dask overhead (idle at the end) '
+        '| overhead a task otherwise | worker CPU a design |',
+        '|---|---|---|---|---|---|---|',
+    ]
+    for workers, run in best.items():
+        rows.append(f'| {workers} | {number(run["wall_s"])} s | {number(run["designs_per_s"])} '
+                    f'| {number(run["trajectories_per_s"])} | '
+                    f'{run["dask_overhead_percent"]:.1f} % ({run["idle_tail_percent"]:.1f} %) | '
+                    f'{number(run["overhead_per_task_s"] * 1e3)} ms | '
+                    f'{number(run["worker_cpu_per_design_s"])} s |')
+    goals = section['goals']
+    start = section['cluster_start_s']
+    rows += [
+        '',
+        f'The second worker: {number(section["speedup_second_worker"])}x (goal '
+        f'{goals["speedup_second_worker"]:g}x); Dask overhead at 2 workers '
+        f'{section["dask_overhead_percent_two_workers"]:.1f} % of the wall time (goal under '
+        f'{goals["dask_overhead_percent"]:g} %). An empty task\'s round trip '
+        f'{number(section["empty_task_round_trip_s"] * 1e3)} ms; the scheduler '
+        f'{number(section["empty_tasks_per_s"])} empty tasks/s; a chunk\'s result '
+        f'{number(section["part_bytes_per_design"] / 1e3)} kB a design, its Parquet part '
+        f'written in {number(section["part_write_s"] * 1e3)} ms. Paid once a sweep: the '
+        f'cluster\'s start ({", ".join(f"{number(t)} s at {w}" for w, t in start.items())} '
+        'worker(s); a spawned worker imports the main module, and with it the work) and what '
+        "was left of the workers' first imports ("
+        + ', '.join(f'{number(t)} s at {w}'
+                    for w, t in section['worker_first_imports_s'].items()) + ').',
+        '',
+        '| workers | designs/s, **projected** | limited by |',
+        '|---|---|---|',
+    ]
+    limits = {'workers': 'the workers (linear)', 'scheduler': 'the scheduler',
+              'client_writes': "the client's part writes"}
+    rows += [f'| {row["workers"]} | {number(row["designs_per_s"])} | '
+             f'{limits[row["limited_by"]]} |' for row in section['projection']]
+    return rows
+
+
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
           ('closed_loop_load', load_table), ('encoder_driver', encoder_table),
           ('batch', batch_table), ('mujoco', mujoco_table), ('rig_view', rig_view_table),
-          ('rig_view_foxglove', rig_view_table))
+          ('rig_view_foxglove', rig_view_table), ('design_sweep', design_sweep_table))
 
 
 def tables(results, warnings=True):

@@ -385,9 +385,49 @@ def _overview(results):
             f'regenerates this page (`{REGENERATE}`).')
 
 
+def _design_sweep_prose(section):
+    best, goals = section['best'], section['goals']
+    two = best['2']
+    speedup = section['speedup_second_worker']
+    overhead = two['dask_overhead_percent']
+    met = [f'the second worker gives {number(speedup)}x '
+           + ('(goal met)' if speedup >= goals['speedup_second_worker'] else '(goal missed)'),
+           f'Dask overhead is {overhead:.1f} % of the wall time '
+           + ('(goal met)' if overhead < goals['dask_overhead_percent'] else '(goal missed)')]
+    others = section.get('cpu_others_percent_of_core')
+    loaded = others is not None and others > readme_tables.BUSY_OTHERS
+    limits = section['projection_limits_designs_per_s']
+    ceiling = min(limits.values())
+    return (
+        "**Dask overhead** is W × wall minus the tasks' own compute time (the workers' "
+        "`compute` spans of distributed's task stream), as a share of W × wall: whatever "
+        'keeps a worker from computing (the scheduler, transfers and (de)serialisation, the '
+        'client writing each part, and workers idle at the end for want of a task). At the '
+        f'default chunk size {"; ".join(met)}. A design\'s cost is the tool\'s, not Dask\'s: '
+        "the perturbed rigs' batch integration and each rig's own equilibria; a chunk of "
+        f'{section["settings"]["chunk"]} designs takes '
+        f'{number(two["task_compute_mean_s"])} s, against an empty task\'s round trip of '
+        f'{number(section["empty_task_round_trip_s"] * 1e3)} ms. '
+        + (f'Other processes took up to {others:.0f} % of a core while it ran, so the figures '
+           "are indicative only; the workers' CPU a design at 2 workers was "
+           f'{number(section["cpu_per_design_ratio_two_to_one"])}x that at 1. '
+           if loaded else '')
+        + "\n\n**The projection** for N workers is no measurement: N times one worker's "
+        'rate, up to the first of two limits that serve the tasks of all workers one after '
+        f'another, the scheduler ({number(limits["scheduler"])} designs/s: its empty tasks a '
+        'second times the designs a chunk) and the client writing the parts '
+        f'({number(limits["client_writes"])} designs/s); it assumes every worker as fast as '
+        'this one and ignores the network. The results stay small: '
+        f'{number(section["part_bytes_per_design"] / 1e3)} kB a design, '
+        f'{number(ceiling * section["part_bytes_per_design"] / 1e6)} MB/s at the ceiling. '
+        'Larger chunks (`--chunk`) raise both limits; they cost balance at the end of a '
+        'sweep with few chunks a worker.')
+
+
 PERFORMANCE_PROSE = {
     'sim_rig': _sim_rig_prose, 'closed_loop_load': _load_prose,
     'encoder_driver': _encoder_prose, 'batch': _batch_prose, 'mujoco': _mujoco_prose,
+    'design_sweep': _design_sweep_prose,
 }
 PERFORMANCE_TITLES = {
     'model': 'The model and the analysis', 'sim_rig': 'sim_rig',
@@ -397,6 +437,7 @@ PERFORMANCE_TITLES = {
     'mujoco': 'Against MuJoCo, and one trajectory against scipy',
     'rig_view': 'The live view: rig_view',
     'rig_view_foxglove': 'The live view with its Foxglove server',
+    'design_sweep': 'Design sweeps on Dask: design_sweep',
 }
 
 
