@@ -87,7 +87,7 @@ def _start(workers):
     from distributed import Client, LocalCluster
     began = time.perf_counter()
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=':0', silence_logs=logging.ERROR)
     client = Client(cluster)
     client.wait_for_workers(workers, timeout=120)
     return client, cluster, time.perf_counter() - began

@@ -17,7 +17,9 @@ import pytest
 # two designs a task, so that a task runs for a fraction of a second.
 SWEEP = ['--range', 'd1', '0.1', '0.3', '--range', 'd2', '0.1', '0.3', '--designs', '12',
          '--seed', '5', '--angles', '40', '--robustness', '12', '--t-end', '6']
-WAIT = 120.0  # s: a guard against a hung sweep on a loaded machine, no timing asserted
+# s: a guard against a hung sweep, no timing asserted; a resume (a cluster started, ten
+# designs) took over 120 s at a load average of 15 on 2 cores.
+WAIT = 300.0
 # The tests that start a LocalCluster (worker processes) carry the marker `cluster`
 # (pytest.ini): `make test` runs them; `pytest -m cluster` selects them, `-m 'not cluster'`
 # leaves them out.
