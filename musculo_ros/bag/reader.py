@@ -29,11 +29,12 @@ from musculo_ros.bag.format import DIAGNOSTICS, JOINT_STATES, MESSAGE_TYPES, Sto
 from musculo_ros.bag.format import TENSION_SETPOINTS, typestore
 from musculo_ros.core import wire
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import JOINT_NAME
 from musculo_ros.core.recorded_run import Recording
 import numpy as np
 
 
-def read_run(path: str | os.PathLike[str], joint_name: str = 'joint1') -> Recording:
+def read_run(path: str | os.PathLike[str], joint_name: str = JOINT_NAME.default) -> Recording:
     """
     Read the run recorded in the bag at ``path`` for joint ``joint_name``.
 

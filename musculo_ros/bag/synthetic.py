@@ -16,6 +16,7 @@ from musculo_ros.bag.format import TENSION_SETPOINTS, THETA_D, typestore
 from musculo_ros.bag.writer import BagWriter
 from musculo_ros.core import wire
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import JOINT_NAME
 import numpy as np
 import numpy.typing as npt
 
@@ -24,7 +25,7 @@ def write_joint_bag(path: str | os.PathLike[str], t: npt.ArrayLike, theta: npt.A
                     omega: npt.ArrayLike, effort: npt.ArrayLike | None = None,
                     setpoints: Iterable[tuple[float, Sequence[float]]] = (),
                     theta_d: Iterable[tuple[float, float]] = (),
-                    storage: Storage | str = Storage.MCAP, joint_name: str = 'joint1',
+                    storage: Storage | str = Storage.MCAP, joint_name: str = JOINT_NAME.default,
                     received_offset: float = 0.0,
                     statuses: Iterable[wire.Status] = ()) -> pathlib.Path:
     """

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
+from musculo_ros.core.node_parameters import JOINT_NAME
 from musculo_ros.core.observation import Event, Joint, Setpoint, Target
 from musculo_ros.core.onset import JointSample
 import numpy as np
@@ -39,7 +40,7 @@ class Recording:
     setpoints: np.ndarray
     theta_d_received: np.ndarray
     theta_d_values: np.ndarray
-    joint_name: str = 'joint1'
+    joint_name: str = JOINT_NAME.default
     source: str = ''
     storage: str = ''
     recovered: str = ''  # why the bag was read up to where it was cut short, if it was

@@ -33,13 +33,15 @@ import math
 from typing import Optional
 
 from musculo_ros.core.config import RIG_PARAMETERS, RigConfig
+from musculo_ros.core.node_parameters import JOINT_NAME as JOINT_NAME_SPEC
 from musculo_ros.core.rig_layout import drawn_link_length, rig_layout
 import numpy as np
 import numpy.typing as npt
 
 ROBOT_NAME = 'musculo_rig'
 BASE_FRAME = 'rig_base'
-JOINT_NAME = 'joint1'
+# The joint as the nodes name it in /joint_states (their joint_name).
+JOINT_NAME = JOINT_NAME_SPEC.default
 LINK_FRAME = 'link1'
 # The mimic multiplier of both virtual joints: theta/2 of fdef.
 VIRTUAL_LINK_MULTIPLIER = 0.5

@@ -19,6 +19,7 @@ import uuid
 
 from ament_index_python.packages import get_package_prefix
 from musculo_ros.core.monitor_rules import status_of_session
+from musculo_ros.core.node_parameters import JOINT_NAME
 from musculo_ros.nodes import topics
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -154,7 +155,7 @@ class Observer(Node):
                        for topic in _OBSERVED for i in self.get_publishers_info_by_topic(
                            f'/{topic}')} - {me})
 
-    def reset(self, session=None, joint_name='joint1'):
+    def reset(self, session=None, joint_name=JOINT_NAME.default):
         """Forget what was seen; from now on take statuses of ``session`` only (None: any)."""
         self.session = session
         self.joint_name = joint_name
