@@ -109,6 +109,22 @@ def test_a_theta_d_of_plain_data_gives_its_angle_and_refuses_a_non_finite_one():
         raises_naming('data', wire.parse_theta_d, SimpleNamespace(data=bad))
 
 
+# --- dropped messages ---------------------------------------------------------------
+
+@pytest.mark.parametrize('topic, parse, bad, what', [
+    (wire.JOINT_STATES, lambda m: wire.parse_joint_state(m, 'joint1'),
+     joint_state(['elbow'], [0.0], [0.0]), 'a joint state'),
+    (wire.TENSION_SETPOINTS, wire.parse_setpoint, SimpleNamespace(data=[1.0]),
+     'a setpoint on /tension_setpoints'),
+    (wire.THETA_D, wire.parse_theta_d, SimpleNamespace(data=math.nan), 'a message on /theta_d'),
+])
+def test_a_dropped_message_is_one_line_saying_what_was_dropped_and_the_parsers_reason(
+        topic, parse, bad, what):
+    with pytest.raises(ValueError) as error:
+        parse(bad)
+    assert wire.dropped_text(topic, error.value) == f'dropped {what}: {error.value}'
+
+
 # --- /diagnostics --------------------------------------------------------------------
 
 def test_statuses_come_back_stamped_with_the_receive_time_given():

@@ -8,7 +8,8 @@ holds the rclpy types, the QoS and the builders) or a rosbags message out
 of a bag (:mod:`musculo_ros.bag.reader`). So a node and the bag reader
 hold a message to the same rules. A parser returns plain values or raises
 ``ValueError`` whose text starts with the offending field (``data[1]:``),
-so that a node can drop the message with one throttled warning and go on.
+so that a node can drop the message with one throttled warning
+(:func:`dropped_text`, every node's) and go on.
 """
 
 from dataclasses import dataclass
@@ -34,6 +35,22 @@ ENCODER_STATUS_NAME = 'musculo_ros/encoder'
 COMMANDER_STATUS_NAME = 'musculo_ros/commander'
 RECORDER_STATUS_NAME = 'musculo_ros/recorder'
 HARDWARE_ID = 'musculo_ros_rig'
+
+# What a node's warning calls one message of each topic it subscribes to.
+_A_MESSAGE_OF = {JOINT_STATES: 'a joint state',
+                 TENSION_SETPOINTS: f'a setpoint on /{TENSION_SETPOINTS}',
+                 THETA_D: f'a message on /{THETA_D}'}
+
+
+def dropped_text(topic: str, error: object) -> str:
+    """
+    Return a node's warning that it dropped a message of ``topic`` (relative).
+
+    ``error``: the parser's ``ValueError``, whose text names the field.
+    The same line in every node that drops one, so that one search of
+    the logs finds every node's.
+    """
+    return f'dropped {_A_MESSAGE_OF[topic]}: {error}'
 
 
 # --- time ------------------------------------------------------------------------

@@ -205,7 +205,7 @@ class SimRig(Node):
         try:
             tensions = topics.parse_setpoint(message, self._max_tension)
         except ValueError as error:
-            self.get_logger().warning(f'dropped a setpoint on /tension_setpoints: {error}',
+            self.get_logger().warning(topics.dropped_text(topics.TENSION_SETPOINTS, error),
                                       throttle_duration_sec=topics.WARN_THROTTLE)
             return
         scheduled = next((item for _, item in reversed(self._pending) if item is not RELEASE),

@@ -58,29 +58,29 @@ class StabilityMonitor(Node):
 
     # --- inputs: each message becomes an event of the core ------------------------
 
-    def _drop(self, what, error):
-        self.get_logger().warning(f'dropped {what}: {error}',
+    def _drop(self, topic, error):
+        self.get_logger().warning(topics.dropped_text(topic, error),
                                   throttle_duration_sec=topics.WARN_THROTTLE)
 
     def _on_theta_d(self, message):
         try:
             theta_d = topics.parse_theta_d(message)
         except ValueError as error:
-            return self._drop('a message on /theta_d', error)
+            return self._drop(topics.THETA_D, error)
         self._log(self._core.target(theta_d, time.monotonic()))
 
     def _on_setpoint(self, message):
         try:
             tensions = topics.parse_setpoint(message)
         except ValueError as error:
-            return self._drop('a setpoint on /tension_setpoints', error)
+            return self._drop(topics.TENSION_SETPOINTS, error)
         self._log(self._core.setpoint(tensions, time.monotonic()))
 
     def _on_joint_state(self, message):
         try:
             sample = topics.parse_joint_state(message, self._joint_name)
         except ValueError as error:
-            return self._drop('a joint state', error)
+            return self._drop(topics.JOINT_STATES, error)
         self._log(self._core.joint_state(sample, time.monotonic()))
 
     def _check_stale(self):

@@ -17,6 +17,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from musculo_ros.core import wire
 from musculo_ros.core.wire import CLOCK, COMMANDER_STATUS_NAME, DIAGNOSTICS  # noqa: F401
+from musculo_ros.core.wire import dropped_text  # noqa: F401
 from musculo_ros.core.wire import ENCODER_STATUS_NAME, HARDWARE_ID  # noqa: F401
 from musculo_ros.core.wire import JOINT_STATES, RECORDER_STATUS_NAME, STATUS_NAME  # noqa: F401
 from musculo_ros.core.wire import parse_joint_state, parse_setpoint, parse_theta_d  # noqa: F401
