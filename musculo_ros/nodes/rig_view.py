@@ -182,15 +182,15 @@ class RigView(Node):
 
     # --- inputs --------------------------------------------------------------
 
-    def _drop(self, what, error):
-        self.get_logger().warning(f'dropped {what}: {error}',
+    def _drop(self, topic, error):
+        self.get_logger().warning(topics.dropped_text(topic, error),
                                   throttle_duration_sec=topics.WARN_THROTTLE)
 
     def _on_joint_state(self, message):
         try:
             sample = topics.parse_joint_state(message, self._joint_name)
         except ValueError as error:
-            return self._drop('a joint state', error)
+            return self._drop(topics.JOINT_STATES, error)
         self._theta = sample.theta
         self._last_joint_state = time.monotonic()
         self._stale = False
@@ -200,14 +200,14 @@ class RigView(Node):
         try:
             self._tensions = topics.parse_setpoint(message)
         except ValueError as error:
-            return self._drop('a setpoint on /tension_setpoints', error)
+            return self._drop(topics.TENSION_SETPOINTS, error)
         self._changed()
 
     def _on_theta_d(self, message):
         try:
             self._theta_d = topics.parse_theta_d(message)
         except ValueError as error:
-            return self._drop('a message on /theta_d', error)
+            return self._drop(topics.THETA_D, error)
         self._changed()
 
     def _on_diagnostics(self, message):
