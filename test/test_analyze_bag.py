@@ -338,7 +338,9 @@ def test_several_bags_as_json(trials, config_dir, capsys):
 @pytest.mark.parametrize('other, differs', [
     # Another co-contraction holding the same theta_d: another stiffness.
     ('stiffer', r"tensions \(9, .*\) N differ from .*held_0's \(7\.84, .*\) N"),
-    ('unbalanced', r'tensions \(8, 7\.4\) N do not balance at theta_d 0\.261799 rad'),
+    # The monitor's words (monitor_rules.unbalanced_text), its formats.
+    ('unbalanced', r'tensions \(8\.0000, 7\.4000\) N do not balance at theta_d = 0\.261799 rad '
+                   'for this geometry'),
     ('target', r"theta_d 0\.3 rad differs from .*held_0's 0\.261799 rad"),
 ])
 def test_bags_of_another_arrangement_are_refused_in_one_line(trials, config_dir, tmp_path, capsys,

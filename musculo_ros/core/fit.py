@@ -23,7 +23,7 @@ from musculo_ros.core.config import Dynamics
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.integration import simulate, TensionSchedule
 from musculo_ros.core.model import RigGeometry
-from musculo_ros.core.monitor_rules import classify_command, CommandKind
+from musculo_ros.core.monitor_rules import classify_command, CommandKind, unbalanced_text
 from musculo_ros.core.step_measures import deviation
 import numpy as np
 from scipy.optimize import least_squares
@@ -220,8 +220,7 @@ def check_one_arrangement(analyses: Sequence['BagAnalysis']) -> None:
             differs = (f"theta_d {other.theta_d:.6g} rad differs from {first.source}'s "
                        f'{first.theta_d:.6g} rad')
         elif kind is CommandKind.UNBALANCED:
-            differs = (f'tensions ({other.tensions[0]:.6g}, {other.tensions[1]:.6g}) N do not '
-                       f'balance at theta_d {other.theta_d:.6g} rad for this geometry')
+            differs = unbalanced_text(other.tensions, other.theta_d)  # the monitor's words
         elif kind is not CommandKind.SAME:
             differs = (f'tensions ({other.tensions[0]:.6g}, {other.tensions[1]:.6g}) N differ '
                        f"from {first.source}'s ({first.tensions[0]:.6g}, "
