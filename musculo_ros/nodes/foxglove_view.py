@@ -8,8 +8,8 @@ and its ghost; spheres for the routing points; a text) and the values
 on the JSON channels :data:`THETA_TOPIC`, :data:`THETA_D_TOPIC`,
 :data:`TENSIONS_TOPIC` and :data:`MONITOR_TOPIC`, through the SDK's
 own server (``foxglove.start_server``: the Foxglove WebSocket protocol,
-``ws://127.0.0.1:8765`` by default, what the Foxglove app connects to)
-and, when asked, into an MCAP file through the SDK's writer. The
+on rig_view's ``foxglove_host`` and ``foxglove_port``, whose defaults are
+what the Foxglove app connects to) and, when asked, into an MCAP file through the SDK's writer. The
 protocol and the encodings are the SDK's; nothing here speaks them.
 """
 
@@ -22,6 +22,7 @@ from foxglove.messages import (Color, LinePrimitive, LinePrimitiveLineType, Poin
                                SceneEntityDeletionType, SceneUpdate, SpherePrimitive,
                                TextPrimitive, Timestamp, Vector3)
 from musculo_ros.core.errors import InvalidParameter
+from musculo_ros.core.node_parameters import SPECS
 from musculo_ros.core.rig_scene import Primitive, RigScene, Shape
 
 SCENE_TOPIC = '/rig_scene'
@@ -118,7 +119,8 @@ class FoxgloveView:
     when the server cannot listen or the file cannot be created.
     """
 
-    def __init__(self, host: str = '127.0.0.1', port: int = 8765, mcap_path: str = ''):
+    def __init__(self, host: str = SPECS['foxglove_host'].default,
+                 port: int = SPECS['foxglove_port'].default, mcap_path: str = ''):
         self._context = foxglove.Context()
         self._mcap = None
         if mcap_path:

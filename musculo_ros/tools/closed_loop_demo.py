@@ -27,13 +27,15 @@ import sys
 from ament_index_python.packages import get_package_share_directory
 from musculo_ros.core.config import config_from_file
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS
+from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS, SPECS
 from musculo_ros.tools.arguments import OneLineParser
 
 CASES = ('paper_sim_stable', 'paper_sim_unstable', 'paper_rig_stable', 'paper_rig_unstable')
 _SPECS = {spec.name: spec for spec in SIM_RIG_PARAMETERS}
-# The Foxglove app's default WebSocket port.
-VIEW_PORT = 8765
+# Where rig_view serves the view by default (its foxglove_host and foxglove_port):
+# the Foxglove app's default WebSocket address.
+VIEW_HOST = SPECS['foxglove_host'].default
+VIEW_PORT = SPECS['foxglove_port'].default
 
 
 def build_parser():
@@ -51,7 +53,7 @@ def build_parser():
     parser.add_argument('--view', nargs='?', type=int, const=VIEW_PORT, default=None,
                         metavar='PORT',
                         help='run rig_view with each case and serve it to the Foxglove app on '
-                             f'ws://127.0.0.1:PORT (default {VIEW_PORT})')
+                             f'ws://{VIEW_HOST}:PORT (default {VIEW_PORT})')
     return parser
 
 
@@ -151,7 +153,7 @@ def start_view(case, port):
     """Start ``rig_view`` on ``case`` with its Foxglove server on ``port``; return its process."""
     from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
     view = NodeProcess('rig_view', ros_arguments(case, foxglove=True, foxglove_port=port))
-    print(f'{pathlib.Path(case).stem}: live view for Foxglove on ws://127.0.0.1:{port} '
+    print(f'{pathlib.Path(case).stem}: live view for Foxglove on ws://{VIEW_HOST}:{port} '
           f'(rig_view log {view.log_path})', flush=True)
     return view
 
