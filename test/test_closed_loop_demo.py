@@ -22,7 +22,7 @@ def demo(*args, **popen):
 @pytest.mark.parametrize('args,message', [
     (['missing.yaml'], 'params_file: cannot read missing.yaml: No such file or directory'),
     (['--real-time-factor', '-1'], '--real-time-factor: must lie in [0.01, 1000], got -1'),
-    (['--rate', 'nan'], '--rate: must lie in [1, 10000], got nan'),
+    (['--rate', 'nan'], '--rate: must lie in [1, 10000] Hz, got nan'),
     (['--timeout', '0'], '--timeout: must be a positive number of seconds, got 0'),
     (['--view', '70000'], '--view: must be a TCP port in [1, 65535], got 70000'),
 ])

@@ -151,6 +151,12 @@ def range_text(spec: ParamSpec) -> str:
                            for bound in (spec.minimum, spec.maximum)) + ']'
 
 
+def out_of_range_text(spec: ParamSpec) -> str:
+    """Say what a value out of a spec's range must do: ``must lie in [0.1, 10] Hz``."""
+    unit = '' if spec.unit == '-' else f' {spec.unit}'
+    return f'must lie in {range_text(spec)}{unit}'
+
+
 def check_value(spec: ParamSpec, value: Any) -> Any:
     """Check one value against its spec's type and range; return it (ints as given)."""
     if spec.kind is float:
@@ -179,8 +185,7 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
         raise InvalidParameter(spec.name, f'must be one of {", ".join(spec.choices)}, '
                                           f'got {value!r}')
     if spec.minimum is not None and not (spec.minimum <= value <= spec.maximum):
-        unit = '' if spec.unit == '-' else f' {spec.unit}'
-        raise InvalidParameter(spec.name, f'must lie in {range_text(spec)}{unit}, got {value}')
+        raise InvalidParameter(spec.name, f'{out_of_range_text(spec)}, got {value}')
     return value
 
 

@@ -17,7 +17,7 @@ import re
 import sys
 
 from musculo_ros.core.config import (check_value, config_from_parameters, load_parameter_file,
-                                     range_text, RIG_PARAMETERS)
+                                     out_of_range_text, RIG_PARAMETERS)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.node_parameters import ALL_PARAMETERS
 from musculo_ros.nodes import shutdown
@@ -88,9 +88,7 @@ def declare_parameters(node, specs, live=()):
         except InvalidParameterValueException as error:
             found = re.search(r'Invalid parameter value \((.*)\) for parameter', str(error))
             got = f', got {found.group(1)}' if found else ''
-            unit = '' if spec.unit == '-' else f' {spec.unit}'
-            raise InvalidParameter(spec.name,
-                                   f'must lie in {range_text(spec)}{unit}{got}') from None
+            raise InvalidParameter(spec.name, f'{out_of_range_text(spec)}{got}') from None
         except ParameterException as error:
             raise InvalidParameter(spec.name, str(error)) from None
         if parameter.type_ == Parameter.Type.NOT_SET:

@@ -25,7 +25,7 @@ import signal
 import sys
 
 from ament_index_python.packages import get_package_share_directory
-from musculo_ros.core.config import config_from_file
+from musculo_ros.core.config import config_from_file, out_of_range_text
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS, SPECS
 from musculo_ros.tools.arguments import OneLineParser
@@ -62,8 +62,7 @@ def check_arguments(args):
     for option, spec_name in (('--real-time-factor', 'real_time_factor'), ('--rate', 'rate')):
         value, spec = getattr(args, option[2:].replace('-', '_')), _SPECS[spec_name]
         if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
-            raise InvalidParameter(option, f'must lie in [{spec.minimum:g}, {spec.maximum:g}], '
-                                           f'got {value:g}')
+            raise InvalidParameter(option, f'{out_of_range_text(spec)}, got {value:g}')
     if args.view is not None and not 1 <= args.view <= 65535:
         raise InvalidParameter('--view', f'must be a TCP port in [1, 65535], got {args.view}')
     if not (math.isfinite(args.timeout) and args.timeout > 0.0):
