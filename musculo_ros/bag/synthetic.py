@@ -64,8 +64,8 @@ def write_joint_bag(path: str | os.PathLike[str], t: npt.ArrayLike, theta: npt.A
     for at_time, tensions in setpoints:
         message = types['std_msgs/msg/Float64MultiArray'](
             layout=types['std_msgs/msg/MultiArrayLayout'](
-                dim=[types['std_msgs/msg/MultiArrayDimension'](label='muscles', size=2,
-                                                               stride=2)],
+                dim=[types['std_msgs/msg/MultiArrayDimension'](label=wire.SETPOINT_LABEL,
+                                                               size=2, stride=2)],
                 data_offset=0),
             data=np.asarray(tensions, dtype=float))
         messages.append((nanoseconds(at_time), TENSION_SETPOINTS, message))

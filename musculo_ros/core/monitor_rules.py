@@ -31,6 +31,7 @@ from musculo_ros.core.model import potential_slope, RigGeometry
 from musculo_ros.core.stability import Equilibrium, StabilityAnalysis
 from musculo_ros.core.vocabulary import (EquilibriumKind, ExactVerdict, Level, RunState,
                                          SettlingFrom, text)
+from musculo_ros.core.wire import JOINT_STATES
 import numpy as np
 import numpy.typing as npt
 
@@ -152,7 +153,7 @@ def several_sources(publishers: Sequence[str]) -> Optional[str]:
     counts = collections.Counter(publishers)
     names = ', '.join(name if count == 1 else f'{name} x{count}'
                       for name, count in sorted(counts.items()))
-    return (f'{len(publishers)} publishers of /joint_states ({names}): no verdict on a mix '
+    return (f'{len(publishers)} publishers of /{JOINT_STATES} ({names}): no verdict on a mix '
             'of two rigs; stop all but one')
 
 

@@ -55,6 +55,7 @@ from musculo_ros.core.stability import analyse
 from musculo_ros.core.step_measures import (deviation, overshoot, step_band,
                                             step_settling_time)
 from musculo_ros.core.vocabulary import RestingPlace, SettlingFrom
+from musculo_ros.core.wire import THETA_D
 import numpy as np
 import numpy.typing as npt
 
@@ -78,7 +79,7 @@ def _events(recording: Recording, config: RigConfig,
     """
     events = recording.events()
     if len(recording.theta_d_values):
-        theta_d, source = float(recording.theta_d_values[-1]), '/theta_d'
+        theta_d, source = float(recording.theta_d_values[-1]), f'/{THETA_D}'
         if np.any(recording.theta_d_values != theta_d):
             notes.append('the bag holds several targets: the last run is analysed')
     else:

@@ -101,6 +101,10 @@ def parse_joint_state(message: Any, joint_name: str,
 
 # --- /tension_setpoints ----------------------------------------------------------
 
+# The label of a setpoint's one layout dimension (size 2: F1, F2), as its builders write it.
+SETPOINT_LABEL = 'muscles'
+
+
 def parse_setpoint(message: Any, max_tension: float = math.inf) -> list[float]:
     """Return the tensions [F1, F2] (N) of a setpoint, or raise ValueError naming the field."""
     data = [float(value) for value in message.data]

@@ -151,7 +151,7 @@ class JointStateRefill:
 def setpoint_message(tensions):
     """Return the ``/tension_setpoints`` message for tensions (F1, F2) in N."""
     message = Float64MultiArray()
-    message.layout.dim = [MultiArrayDimension(label='muscles', size=2, stride=2)]
+    message.layout.dim = [MultiArrayDimension(label=wire.SETPOINT_LABEL, size=2, stride=2)]
     message.data = [float(tensions[0]), float(tensions[1])]
     return message
 
