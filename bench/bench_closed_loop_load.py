@@ -47,7 +47,7 @@ import time
 from ament_index_python.packages import get_package_share_directory
 from machine import (claim_own_domain, cpu_seconds, load_average, machine, machine_info,
                      other_cpu_seconds, process_cpu_seconds, utc_now)
-from musculo_ros.core.node_parameters import SIM_RIG_PARAMETERS
+from musculo_ros.core.node_parameters import JOINT_NAME, SIM_RIG_PARAMETERS
 from musculo_ros.tools.closed_loop import (Interrupted, new_session, NodeProcess, Observer,
                                            ros_arguments)
 import rclpy
@@ -71,7 +71,7 @@ _CLOCK_RATE = next(spec.default for spec in SIM_RIG_PARAMETERS if spec.name == '
 class CountingObserver(Observer):
     """The demo's observer, also counting the /clock messages it receives."""
 
-    def reset(self, session=None, joint_name='joint1'):
+    def reset(self, session=None, joint_name=JOINT_NAME.default):
         """Forget what was seen, the /clock count included (see :meth:`Observer.reset`)."""
         super().reset(session, joint_name)
         self.clocks = 0
