@@ -25,7 +25,7 @@ ROS_MODULES = ('rcl_interfaces', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
 BAG_LIBRARIES = ('rosbags', 'mcap')
 CORE_MODULES = ('bag_analysis', 'basin', 'basin_rules', 'batch', 'config', 'convergence',
                 'design_map', 'design_space', 'dynamics', 'encoder', 'errors', 'fit',
-                'integration', 'model',
+                'integration', 'joint_state_bytes', 'model',
                 'monitor_rules', 'node_parameters', 'observation', 'onset', 'penalty_limit',
                 'ramp', 'recorded_run', 'recording', 'rig_description', 'rig_layout', 'rig_scene',
                 'run_analysis', 'sim_schedule', 'stability', 'step_measures', 'vocabulary', 'wire')
@@ -43,7 +43,7 @@ TESTED_CORE_MODULES = ('model', 'stability', 'dynamics', 'convergence', 'config'
                        'node_parameters', 'sim_schedule', 'integration', 'fit', 'vocabulary',
                        'basin_rules', 'onset', 'wire', 'recorded_run', 'bag_analysis',
                        'observation', 'step_measures', 'rig_description', 'rig_scene',
-                       'design_space')
+                       'design_space', 'joint_state_bytes')
 
 # Run in a fresh interpreter: make the ROS stack (and what else is BLOCKED)
 # unimportable, import every module of PACKAGES, then show that the block

@@ -30,6 +30,7 @@ TYPED_MODULES = (
     'musculo_ros/core/errors.py',
     'musculo_ros/core/fit.py',
     'musculo_ros/core/integration.py',
+    'musculo_ros/core/joint_state_bytes.py',
     'musculo_ros/core/model.py',
     'musculo_ros/core/node_parameters.py',
     'musculo_ros/core/observation.py',
