@@ -113,6 +113,18 @@ def test_the_marker_rate_stays_at_most_view_rate_under_1_khz_joint_states(in_pro
     assert sent > 10 * len(arrays), 'the joint states did not outpace the view'
 
 
+def test_joint_states_from_an_rclpy_publisher_are_read_from_their_bytes(in_process):
+    # The view takes them serialized (core/joint_state_bytes): all but the first of a
+    # steady stream should cost no deserialization.
+    viewer = Viewer(in_process)
+    for k in range(100):
+        viewer.joint_state(1e-3 * k, 0.3 + 1e-3 * k)
+    assert viewer.spin_until(lambda: viewer.arrays and '+0.3990 rad' in _text(viewer.arrays[-1]))
+    reader = viewer.view._joint_states
+    assert reader.read_from_bytes + reader.parsed == 100
+    assert reader.read_from_bytes >= 90
+
+
 def test_without_joint_states_for_stale_timeout_the_markers_turn_grey(in_process):
     viewer = Viewer(in_process, stale_timeout=0.2)
     viewer.theta_d.publish(topics.theta_d_message(0.2618))

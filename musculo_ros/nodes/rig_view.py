@@ -14,6 +14,10 @@ clock whatever the joint-state rate; the first one begins with
 ``DELETEALL``. No joint state for ``stale_timeout`` (wall clock): all grey,
 and the text says stale. Malformed messages are dropped with one
 throttled warning naming the field, as every node of the package does.
+Joint states come serialized and are read from their bytes
+(:mod:`musculo_ros.core.joint_state_bytes`), each held to the wire
+contract: at 1 kHz a Python message for each cost more than all the
+view's own work, which draws only the newest.
 
 It also publishes the URDF of :mod:`musculo_ros.core.rig_description` on
 ``/robot_description`` (``std_msgs/String``, transient local, as
@@ -30,6 +34,7 @@ import sys
 import time
 
 from geometry_msgs.msg import Point
+from musculo_ros.core.joint_state_bytes import JointStateBytes
 from musculo_ros.core.node_parameters import RIG_VIEW_PARAMETERS
 from musculo_ros.core.rig_description import rig_urdf
 from musculo_ros.core.rig_layout import drawn_link_length
@@ -40,6 +45,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -122,8 +128,10 @@ class MarkerRefill:
             self._clear.header.frame_id, self._clear.header.stamp = scene.frame, stamp
             array.markers.append(self._clear)
         for primitive in scene.primitives:
-            marker = self._markers.setdefault((primitive.namespace, primitive.marker_id),
-                                              Marker())
+            key = (primitive.namespace, primitive.marker_id)
+            marker = self._markers.get(key)
+            if marker is None:  # a new Marker costs as much as filling all of them
+                marker = self._markers[key] = Marker()
             _fill_marker(marker, primitive, scene.frame, stamp)
             array.markers.append(marker)
         return array
@@ -172,7 +180,14 @@ class RigView(Node):
                                                       ROBOT_DESCRIPTION_QOS)
             self._description.publish(String(data=rig_urdf(config,
                                                            joint_name=self._joint_name)))
-        topics.subscription(self, topics.JOINT_STATES, self._on_joint_state)
+        # Joint states come serialized (see core/joint_state_bytes): at 1 kHz a
+        # Python message for each would cost more than the whole view does.
+        joint_state_type, joint_state_qos = topics.contract(topics.JOINT_STATES)
+        self._joint_states = JointStateBytes(
+            self._joint_name, lambda data: deserialize_message(data, joint_state_type),
+            serialize_message)
+        self.create_subscription(joint_state_type, topics.JOINT_STATES, self._on_joint_state,
+                                 joint_state_qos, raw=True)
         topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
         topics.subscription(self, topics.THETA_D, self._on_theta_d)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics)
@@ -186,15 +201,17 @@ class RigView(Node):
         self.get_logger().warning(f'dropped {what}: {error}',
                                   throttle_duration_sec=topics.WARN_THROTTLE)
 
-    def _on_joint_state(self, message):
+    def _on_joint_state(self, data):
+        # The view's busiest path (every joint state): kept to the few steps it needs.
         try:
-            sample = topics.parse_joint_state(message, self._joint_name)
+            self._theta = self._joint_states.position(data)
         except ValueError as error:
             return self._drop('a joint state', error)
-        self._theta = sample.theta
-        self._last_joint_state = time.monotonic()
+        now = self._last_joint_state = time.monotonic()
         self._stale = False
-        self._changed()
+        self._dirty = True
+        if now >= self._next_try:
+            self._publish_if_due()
 
     def _on_setpoint(self, message):
         try:
