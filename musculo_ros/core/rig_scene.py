@@ -21,6 +21,7 @@ Points are (x, y, z) in metres in the frame ``rig_base`` of the URDF
 
 from dataclasses import dataclass
 import enum
+import functools
 import math
 from typing import NamedTuple, Optional, Sequence, Tuple
 
@@ -116,8 +117,28 @@ class RigScene:
 
 
 def _xyz(points: npt.ArrayLike) -> np.ndarray:
+    """Return the (x, y) points as (n, 3) with z = 0, read-only (scenes may share them)."""
     points = np.asarray(points, dtype=float).reshape(-1, 2)
-    return np.column_stack([points, np.zeros(len(points))])
+    xyz = np.zeros((len(points), 3))
+    xyz[:, :2] = points
+    xyz.flags.writeable = False
+    return xyz
+
+
+# The parts that do not move with theta, kept for the next scene: the view draws
+# thirty a second, and laying the ghost out again each time was a third of a scene.
+@functools.lru_cache(maxsize=8)
+def _base_points(geometry: RigGeometry) -> np.ndarray:
+    layout = rig_layout(geometry, 0.0)
+    pulleys = layout.routing_points[:, 0]
+    return _xyz([layout.joint, layout.base_end, layout.base_feet[0], pulleys[0],
+                 layout.base_feet[1], pulleys[1]])
+
+
+@functools.lru_cache(maxsize=8)
+def _ghost_points(geometry: RigGeometry, link_length: float, theta_d: float) -> np.ndarray:
+    ghost = rig_layout(geometry, theta_d)
+    return _xyz([ghost.joint, ghost.link_end(link_length)])
 
 
 def muscle_width(tension: Optional[float], max_tension: float) -> float:
@@ -160,10 +181,8 @@ def rig_scene(geometry: RigGeometry, link_length: float, max_tension: float, the
 
     forces = None if tensions is None else (float(tensions[0]), float(tensions[1]))
     primitives = [
-        Primitive(*BASE, Shape.LINE_LIST,
-                  _xyz([layout.joint, layout.base_end,
-                        layout.base_feet[0], points[0, 0], layout.base_feet[1], points[1, 0]]),
-                  (colour(BASE_COLOUR),), BASE_WIDTH),
+        Primitive(*BASE, Shape.LINE_LIST, _base_points(geometry), (colour(BASE_COLOUR),),
+                  BASE_WIDTH),
     ]
     for index in range(2):
         primitives.append(Primitive(
@@ -182,8 +201,7 @@ def rig_scene(geometry: RigGeometry, link_length: float, max_tension: float, the
     if theta_d is None:
         ghost_points, visible = _xyz([layout.joint, layout.joint]), False
     else:
-        ghost = rig_layout(geometry, float(theta_d))
-        ghost_points, visible = _xyz([ghost.joint, ghost.link_end(link_length)]), True
+        ghost_points, visible = _ghost_points(geometry, float(link_length), float(theta_d)), True
     primitives.append(Primitive(*GHOST, Shape.LINE_STRIP, ghost_points,
                                 (colour(LINK_COLOUR._replace(a=GHOST_ALPHA)),), LINK_WIDTH,
                                 visible=visible))
