@@ -8,12 +8,18 @@
 # source install/setup.bash`:
 #     bash scripts/soak.sh
 #     SOAK_DEMO_RUNS=50 SOAK_TEST_RUNS=0 make soak
+#     SOAK_VIEW=1 SOAK_TEST_RUNS=0 make soak
 #     SOAK_DEMO_RUNS=0 SOAK_TESTS='test/test_closed_loop.py -k stable' make soak
 #
 # Environment (all optional):
 #     SOAK_DEMO_RUNS     demo runs in each demo set (default 20)
 #     SOAK_TEST_RUNS     test runs in each tests set (default 5)
 #     SOAK_TESTS         pytest arguments, split on spaces (default: test)
+#     SOAK_VIEW          1: every demo run has the live view on (`scripts/demo.sh
+#                        --view`, as `make demo VIEW=1`: rig_view and its Foxglove
+#                        server on 127.0.0.1:8765 beside the nodes), and a run
+#                        whose rig_view ends with an error fails; 0 (default):
+#                        without it
 #     SOAK_DEMO_TIMEOUT  seconds before a demo run is killed (default 600)
 #     SOAK_TEST_TIMEOUT  seconds before a test run is killed (default 1800)
 #     SOAK_DIR           output directory, must be new or empty
@@ -24,8 +30,8 @@
 #
 # Four sets, in this order: demo, demo+hog, tests, tests+hog. A "+hog" set runs
 # beside one `python3 -c 'while True: pass'`, started before the set and killed
-# after it. Commands: `bash scripts/demo.sh` and
-# `pytest -q -p no:cacheprovider $SOAK_TESTS`.
+# after it. Commands: `bash scripts/demo.sh` (with SOAK_VIEW=1
+# `bash scripts/demo.sh --view`) and `pytest -q -p no:cacheprovider $SOAK_TESTS`.
 #
 # Every run has a fresh directory, SOAK_DIR/<set>/<NN>/, which is also its
 # MUSCULO_ROS_LOG_DIR and TMPDIR (so the nodes' *.log files land there); its
@@ -38,8 +44,9 @@
 # every *.log for a failed run; a summary table at the end. A run that leaves
 # processes behind says so, and lists them in its leftover.txt. Files in SOAK_DIR:
 # runs.tsv (one line per run) and summary.json (per set: passed, total,
-# wall_min, wall_median, wall_max, left_processes; plus "machine": nproc,
-# cpu_model, python, date, and the source: commit, uncommitted_changes).
+# wall_min, wall_median, wall_max, left_processes; "view": whether the demo
+# runs had the view on; plus "machine": nproc, cpu_model, python, date, and the
+# source: commit, uncommitted_changes).
 # `python scripts/gen_docs.py --soak SOAK_DIR/summary.json` copies it to
 # docs/soak/summary.json and renders docs/dependability.md from it.
 #
@@ -66,6 +73,7 @@ test_runs=${SOAK_TEST_RUNS:-5}
 demo_timeout=${SOAK_DEMO_TIMEOUT:-600}
 test_timeout=${SOAK_TEST_TIMEOUT:-1800}
 read -ra test_args <<<"${SOAK_TESTS:-test}"
+view=${SOAK_VIEW:-0}
 fixed_domain=${ROS_DOMAIN_ID:-}
 started=$(date --iso-8601=seconds)
 
@@ -73,6 +81,7 @@ for name in demo_runs test_runs demo_timeout test_timeout; do
     is_count "${!name}" || die "$name must be a whole number, not '${!name}'"
 done
 (( demo_timeout > 0 && test_timeout > 0 )) || die 'timeouts must be positive'
+[[ $view == 0 || $view == 1 ]] || die "SOAK_VIEW must be 0 or 1, not '$view'"
 [[ -z $fixed_domain ]] || is_count "$fixed_domain" || die "ROS_DOMAIN_ID '$fixed_domain' is not a number"
 [[ -n ${AMENT_PREFIX_PATH:-} ]] || die 'run inside the install tree: make soak, or source install/setup.bash first'
 (( ${#test_args[@]} > 0 )) || test_args=(test)
@@ -198,6 +207,11 @@ run_one() {
     fi
     (( !interrupted )) || note+=' (interrupted)'
     (( leftover == 0 )) || note+=" (killed $leftover leftover processes: leftover.txt)"
+    # The demo goes on when a view fails (it only says so): the soak does not.
+    if [[ $set == demo* ]] && (( view )) && grep -q 'rig_view ended with status' "$dir/output.txt"; then
+        status=FAIL
+        note+=' (rig_view ended with an error)'
+    fi
     printf '%-10s %3d/%-3d %-4s exit=%-3d %9ss  domain=%s%s\n' \
         "$set" "$index" "$count" "$status" "$rc" "$wall" "$domain" "$note"
     printf '%s\t%d\t%s\t%d\t%s\t%s\t%d\t%s\n' \
@@ -222,6 +236,7 @@ run_set() {
 
 echo "soak: into $soak_dir, on $(nproc) CPUs, load $(cut -d' ' -f1-3 /proc/loadavg)"
 demo_cmd=(bash scripts/demo.sh)
+(( !view )) || demo_cmd+=(--view)
 test_cmd=(pytest -q -p no:cacheprovider "${test_args[@]}")
 run_set demo      "$demo_runs" "$demo_timeout" 0 "${demo_cmd[@]}"
 run_set demo+hog  "$demo_runs" "$demo_timeout" 1 "${demo_cmd[@]}"
@@ -233,7 +248,8 @@ run_set tests+hog "$test_runs" "$test_timeout" 1 "${test_cmd[@]}"
 
 SOAK_COMMIT=$(git rev-parse HEAD 2>/dev/null) \
 SOAK_CHANGES=$(git status --porcelain --untracked-files=no 2>/dev/null | wc -l) \
-SOAK_NPROC=$(nproc) SOAK_STARTED=$started python3 - "$runs_tsv" "$soak_dir/summary.json" <<'EOF'
+SOAK_NPROC=$(nproc) SOAK_STARTED=$started SOAK_VIEW=$view \
+python3 - "$runs_tsv" "$soak_dir/summary.json" <<'EOF'
 import csv
 import json
 import os
@@ -257,6 +273,7 @@ for name in ('demo', 'demo+hog', 'tests', 'tests+hog'):
         'left_processes': sum(1 for r in runs if r['set'] == name and r['leftover'] != '0'),
     }
 
+summary['view'] = os.environ['SOAK_VIEW'] == '1'
 cpu_model = 'unknown'
 with open('/proc/cpuinfo') as f:
     for line in f:
@@ -283,12 +300,13 @@ def seconds(value):
 print()
 print(f'{"set":<10} {"passed":>9} {"min s":>8} {"median s":>9} {"max s":>8}')
 for name, s in summary.items():
-    if name == 'machine':
+    if name in ('machine', 'view'):
         continue
     print(f'{name:<10} {s["passed"]:>4}/{s["total"]:<4} {seconds(s["wall_min"]):>8}'
           f' {seconds(s["wall_median"]):>9} {seconds(s["wall_max"]):>8}')
 m = summary['machine']
 print(f'machine: {m["nproc"]} CPUs, {m["cpu_model"]}, Python {m["python"]}, {m["date"]}')
+print(f'demo runs: {"with" if summary["view"] else "without"} the live view')
 print(f'summary: {summary_json}')
 EOF
 
