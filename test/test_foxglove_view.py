@@ -122,6 +122,16 @@ def test_the_value_channels_carry_theta_in_json(config):
     assert json.loads(payload) == {'theta': -0.25}
 
 
+def test_with_no_client_and_no_mcap_file_no_scene_is_built(config):
+    view = FoxgloveView(port=0)
+    try:
+        for k in range(3):
+            view.log(_scene(config, 0.1 * k), time.time_ns())
+        assert view.scenes_sent == 0
+    finally:
+        view.close()
+
+
 def test_the_view_logs_the_same_scene_into_an_mcap_file(tmp_path, config):
     path = tmp_path / 'view.mcap'
     view = FoxgloveView(port=0, mcap_path=str(path))
@@ -133,6 +143,7 @@ def test_the_view_logs_the_same_scene_into_an_mcap_file(tmp_path, config):
         topics = [channel.topic for _, channel, _ in reader.iter_messages()]
     assert set(topics) == ALL_TOPICS
     assert topics.count(SCENE_TOPIC) == 3 and topics.count(THETA_TOPIC) == 3
+    assert view.scenes_sent == 3
 
 
 def test_a_port_in_use_and_an_existing_mcap_file_are_refused_by_name(tmp_path):

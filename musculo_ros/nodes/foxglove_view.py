@@ -138,6 +138,7 @@ class FoxgloveView:
         self._values = {topic: foxglove.Channel(topic, schema=schema, context=self._context)
                         for topic, schema in SCHEMAS.items()}
         self._first = True
+        self.scenes_sent = 0  # SceneUpdates logged to a sink: for the tests
 
     @property
     def port(self) -> int:
@@ -145,9 +146,18 @@ class FoxgloveView:
         return self._server.port
 
     def log(self, scene: RigScene, time_ns: int) -> None:
-        """Send ``scene`` and its values, stamped ``time_ns`` (ns since the epoch)."""
-        self._scene.log(scene_update(scene, time_ns, delete_all=self._first), log_time=time_ns)
-        self._first = False
+        """
+        Send ``scene`` and its values, stamped ``time_ns`` (ns since the epoch).
+
+        A channel that no client subscribes to and no MCAP file takes is
+        skipped, message and all: a SceneUpdate built for nobody cost about
+        as much as filling the MarkerArray.
+        """
+        if self._scene.has_sinks():
+            self._scene.log(scene_update(scene, time_ns, delete_all=self._first),
+                            log_time=time_ns)
+            self._first = False
+            self.scenes_sent += 1
         tensions: Optional[tuple] = scene.tensions
         messages: Dict[str, Dict[str, Any]] = {
             THETA_TOPIC: {'theta': scene.theta},
@@ -157,7 +167,8 @@ class FoxgloveView:
             MONITOR_TOPIC: {'state': scene.monitor_state or 'unknown', 'stale': scene.stale},
         }
         for topic, message in messages.items():
-            self._values[topic].log(message, log_time=time_ns)
+            if self._values[topic].has_sinks():
+                self._values[topic].log(message, log_time=time_ns)
 
     def _close_mcap(self) -> None:
         if self._mcap is not None:
