@@ -297,21 +297,41 @@ def encoder_table(section):
 def rig_view_table(section):
     """Return the lines of the rig_view table (with or without its Foxglove server)."""
     settings = section['settings']
-    server = ' and its Foxglove WebSocket server' if settings['foxglove'] else ''
-    return [
+    server = ' and its Foxglove WebSocket server, no client connected' if settings['foxglove'] \
+        else ''
+    floor = section.get('rclpy_floor')
+    header = '| joint states/s | MarkerArrays/s | rig_view CPU |'
+    row = (f'| {number(section["joint_state_rate_hz"])} | '
+           f'{number(section["marker_rate_by_stamps_hz"])} | '
+           f'{section["cpu_percent_of_core"]:.1f} % of one core |')
+    if floor:
+        header += ' bare subscriber CPU: rclpy messages / serialized | rig_view over the latter |'
+        row += (f' {floor["message"]["cpu_percent_of_core"]:.1f} % / '
+                f'{floor["serialized"]["cpu_percent_of_core"]:.1f} % | '
+                f'{section["cpu_over_serialized_floor_percent_of_core"]:.1f} % |')
+    lines = [
         f'`bench/bench_rig_view.py` (the installed `rig_view`{server}, `view_rate` '
         f'{settings["view_rate_hz"]:g} Hz, fed {settings["joint_state_rate_hz"]:g} joint '
         f'states/s from another process for {settings["duration_s"]:g} s; the marker rate '
         "counted over the arrays' stamps, the view's own clock; the CPU of all its threads, "
-        'utime + stime) '
-        f'on {machine_line(section)}:',
+        'utime + stime'
+        + ("; beside it, on the same joint states in the same window, rclpy's floor: two "
+           'bare subscribers on the same executor, one taking rclpy messages, one taking '
+           'them serialized as the view does' if floor else '')
+        + f') on {machine_line(section)}:',
         '',
-        '| joint states/s | MarkerArrays/s | rig_view CPU |',
-        '|---|---|---|',
-        f'| {number(section["joint_state_rate_hz"])} | '
-        f'{number(section["marker_rate_by_stamps_hz"])} | '
-        f'{section["cpu_percent_of_core"]:.0f} % of one core |',
+        header,
+        '|' + '---|' * header.count(' |'),
+        row,
     ]
+    if floor:
+        taken = ' and '.join(
+            f'{floor[kind]["joint_states_taken_in_all"]} ({what})'
+            for kind, what in (('message', 'messages'), ('serialized', 'serialized')))
+        lines += ['', f'Of the {section["joint_states_sent_in_all"]} joint states sent in all '
+                      f'({section["joint_states_sent"]} in the window), the bare subscribers '
+                      f'took {taken}.']
+    return lines
 
 
 def batch_table(section):

@@ -231,6 +231,26 @@ def _encoder_prose(section):
         'sub-millisecond tails.')
 
 
+def _rig_view_prose(section):
+    cpu = section['cpu_percent_of_core']
+    met = 'within' if cpu <= 10.0 else 'over'
+    text = (f'The issue asks for at most 10 % of one core: {cpu:.1f} % is {met} it, on a '
+            'machine whose other processes used '
+            f'{section["cpu_others_percent_of_core"]:.0f} % of one core meanwhile.')
+    floor = section.get('rclpy_floor')
+    if not floor:
+        return text
+    return text + (
+        ' Most of it is rclpy and the middleware taking 1000 joint states a second: a bare '
+        'subscriber that takes them as rclpy messages costs '
+        f'{floor["message"]["cpu_percent_of_core"]:.1f} %, one that takes them serialized '
+        f'{floor["serialized"]["cpu_percent_of_core"]:.1f} %. The view takes them serialized '
+        'and reads the angle from the bytes of each, held to the wire contract '
+        '(`core/joint_state_bytes.py`); what it adds over that floor, '
+        f'{section["cpu_over_serialized_floor_percent_of_core"]:.1f} %, is mostly drawing: a '
+        'scene, a MarkerArray of eight markers filled and published, at up to `view_rate`.')
+
+
 def _batch_prose(section):
     settings = section['settings']
     best_scipy = min(section['scipy'].items(), key=lambda item: item[1]['grid_seconds_scaled'])
@@ -388,6 +408,7 @@ def _overview(results):
 PERFORMANCE_PROSE = {
     'sim_rig': _sim_rig_prose, 'closed_loop_load': _load_prose,
     'encoder_driver': _encoder_prose, 'batch': _batch_prose, 'mujoco': _mujoco_prose,
+    'rig_view': _rig_view_prose, 'rig_view_foxglove': _rig_view_prose,
 }
 PERFORMANCE_TITLES = {
     'model': 'The model and the analysis', 'sim_rig': 'sim_rig',
@@ -580,7 +601,10 @@ def dependability_page(summary_path=SOAK_SUMMARY):
              '# Dependability', '',
              '## The latest soak', '',
              f'`make soak` on {soak_source(summary["machine"])}. A "+ hog" set runs beside '
-             'one CPU hog; wall times are per run.', '',
+             'one CPU hog; wall times are per run.'
+             + (' The demo runs had the live view on (`SOAK_VIEW=1`: `scripts/demo.sh --view`, '
+                'rig_view and its Foxglove server beside the nodes; a run whose rig_view '
+                'ended with an error counts as failed).' if summary.get('view') else ''), '',
              soak_table(summary), '']
     if note:
         lines += [f'Note: {note}', '']

@@ -66,6 +66,25 @@ def test_a_changed_result_changes_the_performance_page(tmp_path):
     assert 'after 123 ms (p50;' in page
 
 
+def test_the_live_views_floor_is_on_the_performance_page(tmp_path):
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    view = figures['rig_view']
+    view['rclpy_floor'] = {'message': {'cpu_percent_of_core': 8.25,
+                                       'joint_states_taken_in_all': 30010},
+                           'serialized': {'cpu_percent_of_core': 4.75,
+                                          'joint_states_taken_in_all': 30011}}
+    view['joint_states_sent_in_all'] = 30012
+    view['cpu_percent_of_core'] = 6.5
+    view['cpu_over_serialized_floor_percent_of_core'] = 6.5 - 4.75
+    path = tmp_path / 'results.json'
+    path.write_text(json.dumps(figures))
+    section = gen_docs.performance_page(path).split('## The live view: rig_view')[1]
+    section = section.split('\n## ')[0]
+    assert '| 6.5 % of one core | 8.2 % / 4.8 % | 1.8 % |' in section
+    assert 'took 30010 (messages) and 30011 (serialized)' in section
+    assert '6.5 % is within it' in section
+
+
 def test_every_table_names_the_cpu_the_cores_the_date_and_the_commit():
     figures = json.loads(gen_docs.RESULTS.read_text())
     for name, section in figures.items():
