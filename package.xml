@@ -16,7 +16,8 @@
   <!-- Run time: the nodes, the tools and the launch files. Each key is in
        ros/rosdistro (rosdep/python.yaml or a ROS package); test/test_dependencies.py
        keeps them in step with requirements.txt. mcap, foxglove-sdk, dask, distributed and
-       pyarrow (design_sweep) have no key: pip install them. -->
+       pyarrow (design_sweep) have no key, not even a -pip one: pip install them. Checked
+       against ros/rosdistro 8468e88 (2026-08-22). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
@@ -53,6 +54,10 @@
   <test_depend>python3-mujoco-pip</test_depend>
   <test_depend>python3-mypy</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>python3-yourdfpy-pip</test_depend>
+  <!-- python3-websockets is Debian's and Ubuntu's python3-websockets: 10.4 on bookworm,
+       while test_foxglove_view's client (websockets.asyncio.client) needs websockets 13 or
+       later, and rosdistro has no -pip key for it: pip install websockets there. -->
   <test_depend>python3-websockets</test_depend>
   <test_depend>python3-protobuf</test_depend>
 

@@ -5,7 +5,8 @@ package.xml against requirements.txt and the imports: a ROS workspace gets every
 this machine installs requirements.txt. The tables below say, once, which
 rosdep key installs each requirement on a ROS machine; every key was looked
 up in ros/rosdistro (``rosdep/python.yaml``, ``rosdep/base.yaml`` or a
-package of ``jazzy/distribution.yaml``). A requirement with no key of its
+package of ``jazzy/distribution.yaml``; last checked, every key, at rosdistro
+8468e88 of 2026-08-22). A requirement with no key of its
 own says why: either another key brings it, or it is pip only and the
 README's workspace section says to ``pip install`` it.
 """
@@ -84,8 +85,10 @@ TESTS = {
     'mujoco': Dependency(('python3-mujoco-pip',)),
     'pytest': Dependency(('python3-pytest',)),
     'hypothesis': Dependency(('python3-hypothesis',)),
-    'yourdfpy': Dependency((), why='pip only: rosdistro has no key for yourdfpy (test_rig_'
-                                   'description parses the URDF with it)'),
+    # test_rig_description parses the URDF with it.
+    'yourdfpy': Dependency(('python3-yourdfpy-pip',)),  # rosdep/python.yaml, pip
+    # The system package: 10.4 on Debian bookworm, older than the client API the tests
+    # use (websockets 13); rosdistro has no -pip key for it (package.xml says so).
     'websockets': Dependency(('python3-websockets',)),
     'protobuf': Dependency(('python3-protobuf',)),
     # The key ament_mypy depends on (ament_lint's package.xml).
