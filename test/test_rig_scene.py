@@ -130,6 +130,16 @@ def test_the_gate_lets_at_most_rate_updates_a_second_through_1_khz_events(rate):
     assert np.all(np.diff(passed) < 1.0 / rate + 1e-3 + 1e-12)
 
 
+def test_the_gate_says_how_long_until_the_next_update_may_pass():
+    gate = RateGate(16.0)  # times exact in binary: a period of 1/16 s
+    assert gate.remaining(5.0) == 0.0
+    gate.passed(5.0)
+    assert gate.remaining(5.03125) == pytest.approx(0.03125, abs=1e-12)
+    assert not gate.due(5.03125)
+    # Once that long has gone by, it is due.
+    assert gate.due(5.03125 + gate.remaining(5.03125)) and gate.remaining(5.2) == 0.0
+
+
 def test_the_gate_refuses_a_rate_that_is_no_positive_number():
     for rate in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match='rate must be a positive number of Hz'):

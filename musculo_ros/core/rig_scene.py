@@ -231,6 +231,12 @@ class RateGate:
         """Return whether an update may go out at ``now`` (s)."""
         return self._last is None or now - self._last >= self._period
 
+    def remaining(self, now: float) -> float:
+        """Return how long (s) from ``now`` until an update may go out (0: now)."""
+        if self._last is None:
+            return 0.0
+        return max(0.0, self._period - (now - self._last))
+
     def passed(self, now: float) -> None:
         """Note that an update went out at ``now`` (s)."""
         self._last = now

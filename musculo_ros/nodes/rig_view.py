@@ -261,7 +261,10 @@ class RigView(Node):
         now = self.get_clock().now()
         seconds = now.nanoseconds * 1e-9
         if not self._gate.due(seconds):
-            return  # the next tick or message sends the newest state
+            # The next tick or message after that sends the newest state; until then
+            # a joint state costs no reading of the node's clock.
+            self._next_try = time.monotonic() + self._gate.remaining(seconds)
+            return
         scene = self.scene()
         self._markers.publish(self._refill.fill(scene, now.to_msg(), delete_all=self._first))
         if self._foxglove is not None:
