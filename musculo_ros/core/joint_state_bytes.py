@@ -4,8 +4,9 @@ A joint's position read off serialized JointStates, each held to the wire contra
 ``rig_view`` takes ``/joint_states`` at up to 1 kHz but draws only the
 newest at 30 Hz. Taken as rclpy messages, every one would cost a Python
 JointState with its header, names and arrays before the view looked at it:
-most of a bare subscriber's CPU. So the view takes them serialized (rclpy's
-raw subscription) and reads each with :class:`JointStateBytes`:
+over a third of a bare subscriber's CPU (``bench/bench_rig_view.py``
+measures both). So the view takes them serialized (rclpy's raw
+subscription) and reads each with :class:`JointStateBytes`:
 
 * A message that does not fit the layout below is deserialized and parsed
   by :func:`musculo_ros.core.wire.parse_joint_state`, which accepts it or

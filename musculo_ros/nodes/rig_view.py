@@ -16,8 +16,8 @@ and the text says stale. Malformed messages are dropped with one
 throttled warning naming the field, as every node of the package does.
 Joint states come serialized and are read from their bytes
 (:mod:`musculo_ros.core.joint_state_bytes`), each held to the wire
-contract: at 1 kHz a Python message for each cost more than all the
-view's own work, which draws only the newest.
+contract: at 1 kHz a Python message for each cost about as much as all of
+the view's own work, which draws only the newest.
 
 It also publishes the URDF of :mod:`musculo_ros.core.rig_description` on
 ``/robot_description`` (``std_msgs/String``, transient local, as
@@ -181,7 +181,7 @@ class RigView(Node):
             self._description.publish(String(data=rig_urdf(config,
                                                            joint_name=self._joint_name)))
         # Joint states come serialized (see core/joint_state_bytes): at 1 kHz a
-        # Python message for each would cost more than the whole view does.
+        # Python message for each costs about as much as all the rest of the view.
         joint_state_type, joint_state_qos = topics.contract(topics.JOINT_STATES)
         self._joint_states = JointStateBytes(
             self._joint_name, lambda data: deserialize_message(data, joint_state_type),
