@@ -366,3 +366,33 @@ def test_bags_of_one_name_are_refused_with_out(trials, config_dir, tmp_path, cap
     assert err == (f'analyze_bag: error: --out: bags {trials[0]} and {twin} are both named '
                    f'{trials[0].name}: their outputs would share {tmp_path / "out" / "held_0"}\n')
     assert not (tmp_path / 'out').exists()
+
+
+def test_a_live_monitor_that_lost_the_step_is_explained_in_the_json(rig_run, rig_bag,
+                                                                    config_dir, tmp_path):
+    # What the live monitor of this bag would say had it lost the samples at the step:
+    # the replay's own last status, timed from after lost samples, settled later.
+    params = str(config_dir / 'paper_rig_stable.yaml')
+    replayed = analyze_bag.analyse_bag(str(rig_bag), params_file=params)
+    values = dict(replayed.replay.core.status('live')[2], joint_states_missed='12',
+                  settling_from='first joint state after lost samples')
+    values['settling_time'] = f'{float(values["settling_time"]) - 0.06:.9g}'
+    bag = write_run(tmp_path / 'bag', rig_run,
+                    statuses=[Status(3.5, STATUS_NAME, 0, 'converged', values)])
+    document = json.loads(json.dumps(analyze_bag.analyse_bag(str(bag), params_file=params)
+                                     .as_dict()))
+    assert document['live_differences'] == []
+    assert [d.split()[0] for d in document['live_explained']] == ['settling_from',
+                                                                  'settling_time']
+    assert document['live_explanation'].startswith(
+        'the live monitor missed 12 joint states the recorder kept: settling_from command '
+        'against first joint state after lost samples; settling_time ')
+    assert document['live']['joint_states_missed'] == 12
+    assert document['joint_states_missed'] == 0
+    # Another verdict besides is a difference, losses or not.
+    values.update(state='diverged', consistent='false')
+    bag = write_run(tmp_path / 'other', rig_run,
+                    statuses=[Status(3.5, STATUS_NAME, 2, 'diverged', values)])
+    analysis = analyze_bag.analyse_bag(str(bag), params_file=params)
+    assert analysis.live_explained == [] and analysis.live_explanation is None
+    assert 'state converged against diverged' in analysis.live_differences

@@ -9,9 +9,10 @@ from conftest import executable, REPO, wait_until
 from musculo_ros.bag.synthetic import write_joint_bag
 from musculo_ros.core.wire import Status, STATUS_NAME
 from musculo_ros.tools.analyze_bag import analyse_bag
-from musculo_ros.tools.closed_loop_demo import CASES, conclude
+from musculo_ros.tools.closed_loop_demo import agrees_live, CASES, conclude
 import numpy as np
 import pytest
+from test_analyze_bag import rig_run, write_run  # noqa: F401 (a fixture)
 
 
 def demo(*args, **popen):
@@ -241,3 +242,42 @@ def test_with_view_each_case_has_its_live_view_and_the_demo_still_passes(config_
     (log,) = [p.read_text() for p in tmp_path.glob('rig_view-*.log')]
     assert f'Foxglove view on ws://127.0.0.1:{port}' in log
     assert 'Traceback' not in log
+
+
+def _lost_step_bag(path, run, replayed, **changes):
+    """Write ``run`` with the status of a live monitor that lost its step, as ``changes`` say."""
+    values = dict(replayed.replay.core.status('live')[2], joint_states_missed='12',
+                  settling_from='first joint state after lost samples')
+    values['settling_time'] = f'{float(values["settling_time"]) - 0.06:.9g}'
+    values.update(changes)
+    return write_run(path, run, statuses=[Status(3.5, STATUS_NAME, 0, values['state'],
+                                                  values)])
+
+
+def test_a_live_monitor_that_lost_the_step_passes_the_demo_with_its_line(
+        rig_run, tmp_path, config_dir, capsys):
+    # The live monitor lost the samples at the step that the recorder kept: it timed the
+    # run from after them. Its own count of losses explains it: said, and no failure.
+    case = str(config_dir / 'paper_rig_stable.yaml')
+    for name in ('clean', 'lost', 'diverged'):
+        (tmp_path / name).mkdir()
+    write_run(tmp_path / 'clean' / 'paper_rig_stable', rig_run)  # no status: to replay
+    replayed = analyse_bag(str(tmp_path / 'clean' / 'paper_rig_stable'), params_file=case)
+    _lost_step_bag(tmp_path / 'lost' / 'paper_rig_stable', rig_run, replayed)
+    assert conclude([case], tmp_path / 'lost', failures=0) == 0
+    out = capsys.readouterr().out
+    (line,) = [line for line in out.splitlines() if 'lost joint states' in line]
+    assert line.startswith(f'analyze_bag {tmp_path / "lost" / "paper_rig_stable"}: the replay '
+                           'of the bag and the live monitor differ only as its lost joint '
+                           'states explain: converged after ')
+    assert '; the replay agrees, but the live monitor missed 12 joint states the recorder ' \
+           'kept: settling_from command against first joint state after lost samples' in line
+    assert out.strip().splitlines()[-1] == 'all cases behaved as the theory predicts'
+    # The same losses do not explain another verdict: that fails the demo.
+    _lost_step_bag(tmp_path / 'diverged' / 'paper_rig_stable', rig_run, replayed,
+                   state='diverged', consistent='false')
+    assert conclude([case], tmp_path / 'diverged', failures=0) == 1
+    out = capsys.readouterr().out
+    assert 'the replay of the bag and the live monitor disagree: diverged' in out
+    analysis = analyse_bag(str(tmp_path / 'diverged' / 'paper_rig_stable'), params_file=case)
+    assert not agrees_live(analysis) and analysis.live_explained == []

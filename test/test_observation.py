@@ -164,7 +164,7 @@ def test_the_live_statuses_of_the_same_run_agree_with_its_replay(paper_config):
         (3.7, 'converged', f'{settling + 0.6 * rep.period:.9g}', 'command')]), last_joint=4.0)
     assert live.state is RunState.CONVERGED and live.run == 1
     assert live.states == (RunState.WAITING, RunState.CONVERGING, RunState.CONVERGED)
-    assert compare_live(live, rep) == []
+    assert compare_live(live, rep).differences == []
 
 
 def test_compare_live_names_each_difference(paper_config):
@@ -173,10 +173,10 @@ def test_compare_live_names_each_difference(paper_config):
     settling = rep.core.tracker.settling_time
     late = live_verdict(statuses_of('s', [
         (3.7, 'converged', f'{settling + 1.5 * rep.period:.9g}', 'command')]), 4.0)
-    (difference,) = compare_live(late, rep)
+    (difference,) = compare_live(late, rep).differences
     assert difference.startswith('settling_time ')
     diverged = live_verdict(statuses_of('s', [(3.7, 'diverged', 'nan', 'release')]), 4.0)
-    differences = compare_live(diverged, rep)
+    differences = compare_live(diverged, rep).differences
     assert [d.split()[0] for d in differences] == ['states', 'state', 'settling_from',
                                                    'settling_time']
     assert 'state converged against diverged' in differences
@@ -188,11 +188,15 @@ def test_a_stale_after_the_last_joint_state_is_not_a_difference(paper_config):
     settling = f'{rep.core.tracker.settling_time:.9g}'
     rows = [(3.7, 'converged', settling, 'command'), (4.5, 'stale', settling, 'command')]
     live = live_verdict(statuses_of('s', rows), last_joint=4.0)
-    assert live.state is RunState.CONVERGED and compare_live(live, rep) == []
+    assert live.state is RunState.CONVERGED and compare_live(live, rep).differences == []
+    # On sim time the monitor's clock stops with the rig's: its stale is stamped at the
+    # instant of the last joint state, and is the end too.
+    live = live_verdict(statuses_of('s', rows), last_joint=4.5)
+    assert live.state is RunState.CONVERGED and compare_live(live, rep).differences == []
     # A stale while the joint states still came is a difference.
     live = live_verdict(statuses_of('s', rows), last_joint=5.0)
     assert live.state is RunState.STALE
-    assert compare_live(live, rep)[0].startswith('states ')
+    assert compare_live(live, rep).differences[0].startswith('states ')
 
 
 def test_the_last_of_several_sessions_is_compared_with_a_note():
@@ -232,3 +236,82 @@ def test_the_line_of_a_converged_run_says_its_settling_time_and_what_it_is_timed
     assert tracker.state is RunState.CONVERGED
     assert lines[-1] == (f'run 1: converging -> converged after {tracker.settling_time:.3f} s '
                          'from the command')
+
+
+def stream_of(config, lost=()):
+    """Return the events of converged_replay's run, without the joint states stamped in ``lost``."""
+    tensions = command(config)
+    events = [Target(0.0, config.theta_d), Setpoint(0.5011, tuple(tensions))] + [
+        Joint(s.t, s) for s in run_of(config, [(0.5011, tensions)])
+        if not any(lo < s.t < hi for lo, hi in lost)]
+    events.sort(key=lambda e: e.received)
+    return events
+
+
+def live_of(rep, session='live'):
+    """Return the LiveVerdict of a replay's last status, as its monitor would have said it."""
+    values = rep.core.status(session)[2]
+    return live_verdict([Status(10.0, STATUS_NAME, 0, values['state'], values)], 10.0)
+
+
+# Joint states lost at the step (the rig takes the command at 0.5011 s, sampled at
+# 200 Hz): the sample at 0.45 s still shows the old tensions, the next one heard is 0.55 s.
+AT_THE_STEP = ((0.451, 0.549),)
+
+
+def test_joint_states_lost_at_the_step_are_counted_in_the_status(paper_config):
+    config = paper_config('paper_rig_stable')
+    lossy = replay(stream_of(config, AT_THE_STEP), config, SETTINGS)
+    assert lossy.core.tracker.settling_from is SettlingFrom.AFTER_LOSS
+    # 0.45 to 0.55 s is twenty periods of 5 ms: nineteen samples missing.
+    assert lossy.core.status('s')[2]['joint_states_missed'] == '19'
+    full = replay(stream_of(config), config, SETTINGS)
+    assert full.core.status('s')[2]['joint_states_missed'] == '0'
+
+
+def test_joint_states_lost_before_the_run_are_no_loss_of_the_run(paper_config):
+    # Lost while waiting, long before the step: the run's onset is witnessed.
+    config = paper_config('paper_rig_stable')
+    lossy = replay(stream_of(config, ((0.101, 0.199),)), config, SETTINGS)
+    assert lossy.core.tracker.settling_from is SettlingFrom.COMMAND
+    assert lossy.core.joint_states_missed == 0
+
+
+def test_a_live_monitor_that_lost_the_step_is_explained_not_a_difference(paper_config):
+    config = paper_config('paper_rig_stable')
+    full = replay(stream_of(config), config, SETTINGS)
+    live = live_of(replay(stream_of(config, AT_THE_STEP), config, SETTINGS))
+    assert live.joint_states_missed == 19
+    comparison = compare_live(live, full)
+    assert comparison.differences == []
+    assert [d.split()[0] for d in comparison.explained] == ['settling_from', 'settling_time']
+    assert comparison.explanation().startswith(
+        'the live monitor missed 19 joint states the recorder kept: settling_from command '
+        'against first joint state after lost samples; settling_time ')
+
+
+def test_lost_joint_states_do_not_explain_another_verdict(paper_config):
+    config = paper_config('paper_rig_stable')
+    full = replay(stream_of(config), config, SETTINGS)
+    lossy = live_of(replay(stream_of(config, AT_THE_STEP), config, SETTINGS))
+    values = dict(lossy.values, state='diverged', consistent='false')
+    live = live_verdict([Status(10.0, STATUS_NAME, 2, 'diverged', values)], 10.0)
+    comparison = compare_live(live, full)
+    assert comparison.explained == [] and comparison.explanation() is None
+    assert [d.split()[0] for d in comparison.differences] == [
+        'states', 'state', 'settling_from', 'consistent', 'settling_time']
+
+
+def test_a_difference_without_a_loss_of_the_live_monitor_is_not_explained(paper_config):
+    # The same live statuses, but the live monitor says it missed nothing (or a bag of
+    # before the count): where the run is timed from is a difference.
+    config = paper_config('paper_rig_stable')
+    full = replay(stream_of(config), config, SETTINGS)
+    lossy = live_of(replay(stream_of(config, AT_THE_STEP), config, SETTINGS))
+    for values in (dict(lossy.values, joint_states_missed='0'),
+                   {k: v for k, v in lossy.values.items() if k != 'joint_states_missed'}):
+        live = live_verdict([Status(10.0, STATUS_NAME, 0, 'converged', values)], 10.0)
+        comparison = compare_live(live, full)
+        assert comparison.explained == []
+        assert [d.split()[0] for d in comparison.differences] == ['settling_from',
+                                                                  'settling_time']

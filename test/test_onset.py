@@ -13,8 +13,8 @@ from musculo_ros.core.dynamics import PenalisedRig
 from musculo_ros.core.encoder import EncoderScaling, Unwrapper, VelocityEstimator
 from musculo_ros.core.model import internal_force, joint_torque
 from musculo_ros.core.onset import (
-    JointSample, mid_count, Onset, OnsetDetector, release_bracket, release_instant,
-    resolution_warning, SettlingFrom, shows_tensions)
+    JointSample, mid_count, missing_samples, Onset, OnsetDetector, release_bracket,
+    release_instant, resolution_warning, SettlingFrom, shows_tensions)
 from musculo_ros.core.stability import analyse
 import numpy as np
 import pytest
@@ -423,3 +423,11 @@ def test_a_tolerance_under_three_counts_is_warned_of():
     assert resolution_warning(3.0 * COUNT, COUNT) is None
     assert resolution_warning(1e-2, COUNT) is None
     assert resolution_warning(1e-3, 0.0) is None  # exact readings
+
+
+def test_a_gap_in_the_stamps_counts_the_samples_it_lost():
+    period = 0.01
+    # A late stamp is no loss; two periods are one sample lost, ten periods nine.
+    assert [missing_samples(gap, period) for gap in (0.01, 0.0149, 0.02, 0.1)] == [0, 0, 1, 9]
+    # Without a period (too few samples) nothing is known lost.
+    assert missing_samples(5.0, math.inf) == 0 and missing_samples(5.0, math.nan) == 0

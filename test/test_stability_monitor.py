@@ -143,3 +143,21 @@ def test_a_divergence_is_logged_with_where_the_link_rests(in_process, paper_conf
     (line,) = [line for line in capfd.readouterr().err.splitlines() if '-> diverged' in line]
     # Where it rests, said in words ('resting at elsewhere' was the bare value).
     assert line.endswith(' rad, resting at a joint limit'), line
+
+
+def test_the_status_counts_the_joint_states_the_monitor_missed_at_the_step(in_process,
+                                                                          paper_config):
+    config = paper_config('paper_sim_stable')
+    feeder = Feeder(in_process, **_rig_parameters(config))
+    forces = internal_force(config.geometry, config.theta_d, 7.84)
+    rig = PenalisedRig(config.geometry, config.dynamics, config.theta0, 0.0)
+    feeder.play(rig, 0, 50)
+    rig.set_tensions(forces, at_time=0.495)
+    feeder.command(config.theta_d, forces)
+    # The samples of 0.50 to 0.59 s never reach the monitor (the rig still makes them).
+    rig.advance(0.59)
+    feeder.play(rig, 60, 800)
+    assert feeder.spin_until_values(lambda v: v['state'] == 'converged')
+    values = feeder.values()
+    assert values['settling_from'] == 'first joint state after lost samples'
+    assert values['joint_states_missed'] == '10'

@@ -93,7 +93,12 @@ class BagAnalysis:
     recording: Recording
     replay: Optional[Replay] = None  # the monitor's core run over the recording
     live: Optional[LiveVerdict] = None  # what the live monitor said (its statuses), or None
-    live_differences: list[str] = field(default_factory=list)  # between live and replay
+    # Between live and replay: those the live monitor's own losses do not explain,
+    # and those they do (observation.compare_live); joint states missing in the bag's run.
+    live_differences: list[str] = field(default_factory=list)
+    live_explained: list[str] = field(default_factory=list)
+    live_explanation: Optional[str] = None
+    joint_states_missed: int = 0
     fit: Optional[FitResult] = None
     notes: list[str] = field(default_factory=list)
     # (t s from the run's start, theta, omega) where the model met a joint limit
@@ -164,6 +169,9 @@ class BagAnalysis:
             },
             'live': None if self.live is None else self.live.as_dict(),
             'live_differences': list(self.live_differences),
+            'live_explained': list(self.live_explained),
+            'live_explanation': self.live_explanation,
+            'joint_states_missed': self.joint_states_missed,
             'fit': None if self.fit is None else self.fit.as_dict(),
             'notes': list(self.notes),
         }

@@ -16,9 +16,11 @@ node only turns messages into events and the core's status into
 order: that is how ``analyze_bag`` finds the command, the onset and the
 verdict, by the monitor's own rules. :func:`live_verdict` reads what the
 live monitor said (its statuses in the bag) and :func:`compare_live`
-names every difference between the two.
+names every difference between the two, and which of them the live
+monitor's own lost joint states explain.
 """
 
+import collections
 from dataclasses import dataclass, field
 import math
 from typing import Iterable, Mapping, Optional, Sequence, Union
@@ -29,7 +31,8 @@ from musculo_ros.core.monitor_rules import (classify_command, CommandKind,
                                             level_and_message, MismatchWatch, settled_text,
                                             several_sources, status_values)
 from musculo_ros.core.node_parameters import MONITOR_PARAMETERS, specs
-from musculo_ros.core.onset import JointSample, resolution_warning
+from musculo_ros.core.onset import (JointSample, missing_samples, RECENT_SAMPLES,
+                                    resolution_warning)
 from musculo_ros.core.stability import analyse, StabilityAnalysis
 from musculo_ros.core.vocabulary import RunState, SettlingFrom
 from musculo_ros.core.wire import Status, STATUS_NAME
@@ -113,12 +116,21 @@ class Change:
     warning: Optional[str] = None  # to log once: the band is too narrow for the encoder
 
 
+# The status key of the joint states the monitor missed in the current run.
+MISSED_KEY = 'joint_states_missed'
+
+
 class MonitorCore:
     """
     Everything the stability monitor decides, fed one input at a time.
 
     ``commands`` holds ``(received, tensions)`` of the current command:
     its NEW setpoint and every RESCALED one after it (a ramp).
+
+    It also counts the joint states missing from its stream (gaps in
+    their stamps: :func:`musculo_ros.core.onset.missing_samples`): those of
+    the current run, from the sample before its onset on, are
+    :attr:`joint_states_missed`, in the status as ``joint_states_missed``.
     """
 
     def __init__(self, config: RigConfig, settings: MonitorSettings) -> None:
@@ -134,6 +146,13 @@ class MonitorCore:
         self.publishers: tuple = ()  # the nodes publishing the joint states
         self._analysed: Optional[tuple] = None
         self._last_joint: Optional[float] = None  # when the last joint state came (s)
+        self._last_stamp: Optional[float] = None  # the last joint state's own stamp (s)
+        # (stamp after the gap, samples missing) of the recent gaps: a command's onset
+        # may lie among the recent samples it replays (as far back as the detector keeps).
+        self._gaps: collections.deque = collections.deque(maxlen=RECENT_SAMPLES)
+        self._missed = 0  # joint states missing from the stream since the start
+        self._run_base = 0  # ... of them before the current run's onset
+        self._counted: Optional[tuple] = None  # (run, onset stamp) _run_base is of
         # Said once, at the first joint state without effort (an encoder's reading).
         self._resolution_note = resolution_warning(settings.tolerance, settings.resolution)
 
@@ -162,9 +181,11 @@ class MonitorCore:
         if kind is CommandKind.RESCALED:
             self.commands.append((now, tensions))
             tracker.rescale(analysis)
+            self._follow_run()
             return Change(before, tracker.state, tracker.run, kind, mismatch=mismatch)
         self.commands = [(now, tensions)]
         tracker.command(analysis, self.config.geometry, self.config.dynamics)
+        self._follow_run()
         return Change(before, tracker.state, tracker.run, kind, analysis, mismatch)
 
     def joint_state(self, sample: JointSample, now: float) -> Change:
@@ -175,11 +196,43 @@ class MonitorCore:
         if len(self.publishers) > 1:
             # Two rigs' samples interleaved: judged by nobody (the status says ERROR).
             return Change(before, before, tracker.run)
+        self._count_gap(sample.t)
         after = tracker.update(sample.t, sample.theta, sample.omega, sample.effort)
+        self._follow_run()
         warning = None
         if sample.effort is None and self._resolution_note is not None:
             warning, self._resolution_note = self._resolution_note, None
         return Change(before, after, tracker.run, warning=warning)
+
+    def _count_gap(self, stamp: float) -> None:
+        """Count the samples missing between the last joint state's stamp and ``stamp``."""
+        last, self._last_stamp = self._last_stamp, stamp
+        if last is not None and stamp < last:
+            self._gaps.clear()  # the clock went back (the tracker starts a new run)
+            return
+        if last is None:
+            return
+        # The period of the samples before this one (the detector's, of its recent samples).
+        missing = missing_samples(stamp - last, self.tracker.detector.sample_period())
+        if missing:
+            self._missed += missing
+            self._gaps.append((stamp, missing))
+
+    def _follow_run(self) -> None:
+        """At a new onset, set aside the samples missed before it: they are no loss of the run."""
+        started = self.tracker.run_started
+        key = None if started is None else (self.tracker.run, started)
+        if key == self._counted:
+            return
+        self._counted = key
+        # The gap that ends at the onset counts: it is what hid the step.
+        self._run_base = self._missed - sum(missing for stamp, missing in self._gaps
+                                            if started is not None and stamp >= started)
+
+    @property
+    def joint_states_missed(self) -> int:
+        """Return the joint states missing from the current run, from its onset's gap on (0 before)."""
+        return 0 if self._counted is None else self._missed - self._run_base
 
     def check_stale(self, now: float) -> Change:
         """At ``now`` (s): the run goes stale after ``stale_timeout`` without joint states."""
@@ -202,8 +255,10 @@ class MonitorCore:
         """Return ``(level, message, values)`` of the status as it stands."""
         level, message = level_and_message(self.tracker, self.mismatch.mismatched,
                                            several_sources(self.publishers))
-        return level, message, status_values(self.tracker, session, self.mismatch.mismatched,
-                                             self.publishers)
+        values = status_values(self.tracker, session, self.mismatch.mismatched,
+                               self.publishers)
+        values[MISSED_KEY] = str(self.joint_states_missed)
+        return level, message, values
 
     def transition_line(self, change: Change) -> Optional[str]:
         """Return the line the monitor logs for ``change``, None when the state stayed."""
@@ -365,6 +420,12 @@ class LiveVerdict:
     def consistent(self) -> bool:
         return self.values['consistent'] == 'true'
 
+    @property
+    def joint_states_missed(self) -> Optional[int]:
+        """Return the joint states the live monitor missed in its run, None if not said."""
+        said = self.values.get(MISSED_KEY)
+        return None if said is None else int(said)
+
     def as_dict(self) -> dict:
         """Return what it says as JSON-ready values."""
         settling = self.settling_time
@@ -373,6 +434,7 @@ class LiveVerdict:
                 'settling_time_s': settling if math.isfinite(settling) else None,
                 'settling_from': self.settling_from.value, 'consistent': self.consistent,
                 'resting_place': self.values.get('resting_place', 'none'),
+                'joint_states_missed': self.joint_states_missed,
                 'statuses': self.statuses, 'notes': list(self.notes)}
 
 
@@ -395,8 +457,10 @@ def live_verdict(statuses: Sequence[Status], last_joint: float,
         f'those of {sessions[-1]} are compared',)
     mine = [s for s in mine if s.values['session'] == sessions[-1]]
     # The rig stops before the monitor does: a stale after its last joint state is the end.
+    # On sim time the monitor's clock stops with the rig's /clock, at that joint state's
+    # stamp: a stale at the very instant of the last joint state is the end too.
     kept = [s for s in mine
-            if not (RunState(s.values['state']) is RunState.STALE and s.stamp > last_joint)] \
+            if not (RunState(s.values['state']) is RunState.STALE and s.stamp >= last_joint)] \
         or mine[:1]
     states = [RunState(s.values['state']) for s in kept]
     distinct = tuple(s for k, s in enumerate(states) if k == 0 or s is not states[k - 1])
@@ -410,29 +474,74 @@ def _is_subsequence(part: Sequence, whole: Sequence) -> bool:
     return all(any(item is other for other in remaining) for item in part)
 
 
-def compare_live(live: LiveVerdict, rep: Replay) -> list:
+# What lost joint states can move: where the run is timed from, and so its settling time.
+LOSS_MOVABLE = ('settling_from', 'settling_time')
+
+
+@dataclass(frozen=True)
+class LiveComparison:
     """
-    Return every difference between what the live monitor said and the replay ([]: none).
+    What the live monitor said against the replay.
+
+    ``differences``: every difference the live monitor's losses do not
+    explain ([]: it agrees). ``explained``: those they do (then
+    ``differences`` is empty): the live monitor missed ``missed`` more
+    joint states of its run than the replay finds missing in the
+    recording, and only where the run is timed from (the live run from
+    after lost samples) and its settling time differ.
+    """
+
+    differences: list
+    explained: list = field(default_factory=list)
+    missed: int = 0
+
+    def explanation(self) -> Optional[str]:
+        """Say what the losses explain, None when they explain nothing."""
+        if not self.explained:
+            return None
+        return (f'the live monitor missed {self.missed} joint states the recorder kept: '
+                + '; '.join(self.explained))
+
+
+def compare_live(live: LiveVerdict, rep: Replay) -> LiveComparison:
+    """
+    Return every difference between what the live monitor said and the replay.
 
     The live states must be a subsequence of the replay's (statuses come
     a few times a second of wall time: they may miss a short state,
     never invent one); the last state, where it was timed from, the
     consistency, the resting place and the run number must be equal, and
     the settling times agree to one sample period (NaN only with NaN).
+
+    A live monitor that lost joint states the recorder kept (its
+    ``joint_states_missed`` more than the replay's) may time its run from
+    the first sample after the loss, and so settle at another time: when
+    these are all that differ, they are explained
+    (:class:`LiveComparison`), not differences. Anything else that
+    differs is a difference, losses or not.
     """
     replayed = rep.core.status(live.session)[2]
-    differences = []
+    differences = []  # (key, text)
     if not _is_subsequence(live.states, rep.states):
-        differences.append('states ' + ' -> '.join(s.value for s in live.states)
-                           + ' against ' + ' -> '.join(s.value for s in rep.states))
+        differences.append(('states', 'states ' + ' -> '.join(s.value for s in live.states)
+                            + ' against ' + ' -> '.join(s.value for s in rep.states)))
     for key in COMPARED_KEYS:
         if live.values.get(key) != replayed[key]:
-            differences.append(f'{key} {replayed[key]} against {live.values.get(key)}')
+            differences.append((key, f'{key} {replayed[key]} against {live.values.get(key)}'))
     if live.run != rep.core.tracker.run:
-        differences.append(f'run {rep.core.tracker.run} against {live.run}')
+        differences.append(('run', f'run {rep.core.tracker.run} against {live.run}'))
     settling, ours = live.settling_time, float(rep.core.tracker.settling_time)
     if math.isnan(settling) != math.isnan(ours) or (
             not math.isnan(ours) and not abs(ours - settling) <= rep.period):
-        differences.append(f'settling_time {ours:.3f} against {settling:.3f} s (one sample: '
-                           f'{rep.period:.3g} s)')
-    return differences
+        differences.append(('settling_time', f'settling_time {ours:.3f} against '
+                            f'{settling:.3f} s (one sample: {rep.period:.3g} s)'))
+    texts = [text for _, text in differences]
+    missed = (live.joint_states_missed or 0) - rep.core.joint_states_missed
+    keys = {key for key, _ in differences}
+    # A loss hides a step (the live run is timed from after it), never invents one.
+    explained = (keys and missed > 0 and keys <= set(LOSS_MOVABLE)
+                 and ('settling_from' not in keys
+                      or live.settling_from is SettlingFrom.AFTER_LOSS))
+    if explained:
+        return LiveComparison([], texts, missed)
+    return LiveComparison(texts, [], max(missed, 0))

@@ -9,6 +9,7 @@ Where a run starts in a stream of joint states, free of ROS.
   and whether the step itself was witnessed;
 - :func:`release_instant`: when a link held at rest was let go, from the
   samples of its departure and a model of the motion from rest;
+- :func:`missing_samples`: how many joint states a gap in the stamps lost;
 - :func:`resolution_warning`: a band too narrow for the encoder's counts.
 """
 
@@ -34,6 +35,9 @@ RECENT_SAMPLES = 5000
 # is witnessed when no more than _GAP periods separate its two sides.
 _PERIOD_SAMPLES = 21
 _GAP = 2.0
+# Between two consecutive stamps, a gap of more than this many sample periods is
+# samples missing from the stream: a late stamp is no loss, a gap of two periods is one.
+MISSING_GAP = 1.5
 # Two readings one count apart differ by the resolution up to rounding of
 # their scaling (a few ULP of the angle): "within one count" allows that.
 _COUNT_SLACK = 1e-6
@@ -97,6 +101,19 @@ def shows_tensions(geometry: RigGeometry, theta: npt.ArrayLike, effort: npt.Arra
         # NaN compares False: an effort-less sample never shows tensions.
         shows |= np.abs(effort - joint_torque(geometry, theta, forces)) <= tolerance
     return shows
+
+
+def missing_samples(gap: float, period: float) -> int:
+    """
+    Return how many samples are missing in a ``gap`` (s) between two consecutive stamps.
+
+    None when the gap is at most MISSING_GAP sample periods (``period`` s;
+    inf or NaN, unknown: none); else the whole periods in the gap less
+    one, and at least one.
+    """
+    if not gap > MISSING_GAP * period:  # NaN and inf compare False: nothing known lost
+        return 0
+    return max(1, round(gap / period) - 1)
 
 
 def within_counts(theta: npt.ArrayLike, reference: float,

@@ -306,6 +306,7 @@ def analyse_recording(recording: Recording, config: RigConfig,
         consistent=machine.consistent, prediction=machine.prediction.reason,
         monitor=settings, model_t=t - t[0], model_theta=model_theta, model_rms=model_rms,
         model_max=model_max, recording=recording, replay=rep, notes=notes,
+        joint_states_missed=rep.core.joint_states_missed,
         model_crossings=tuple((float(at - t[0]), th, om) for at, th, om in model.crossings[0]),
         release=None if released is None else Release(
             float(released[0] - t[0]), released[1],
@@ -315,7 +316,10 @@ def analyse_recording(recording: Recording, config: RigConfig,
     if analysis.live is not None:
         # The live monitor heard only the bag's messages, not what the parameters add.
         heard = replay(events, config, settings) if given else rep
-        analysis.live_differences = compare_live(analysis.live, heard)
+        comparison = compare_live(analysis.live, heard)
+        analysis.live_differences = comparison.differences
+        analysis.live_explained = comparison.explained
+        analysis.live_explanation = comparison.explanation()
         notes.extend(analysis.live.notes)
     if fit:
         trial = Trial(schedule, t, theta, theta_start, omega_start, label=recording.source)

@@ -425,6 +425,8 @@ def live_line(analysis):
     if live.state is RunState.CONVERGED:
         said += ' ' + settled_text(live.settling_time, live.settling_from)
     said += f' (run {live.session}/{live.run})'
+    if analysis.live_explanation is not None:
+        return said + '; the replay agrees, but ' + analysis.live_explanation
     if not analysis.live_differences:
         return said + '; the replay agrees'
     return said + '; the replay DIFFERS: ' + '; '.join(analysis.live_differences)

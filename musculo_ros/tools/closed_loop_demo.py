@@ -180,8 +180,7 @@ def analyse_bags(cases, bags):
     the job; so is a bag whose replay does not say what the live monitor
     said (its statuses in the same bag), or that holds no status of it.
     """
-    from musculo_ros.tools.analyze_bag import (analyse_bag, format_table, live_line,
-                                               write_outputs)
+    from musculo_ros.tools.analyze_bag import analyse_bag, format_table, write_outputs
     analyses, labels, written, failures = [], [], [], 0
     for case in cases:
         name = pathlib.Path(case).stem
@@ -194,18 +193,41 @@ def analyse_bags(cases, bags):
             continue
         analyses.append(analysis)
         labels.append(name)
-        # The proof by the recording: replayed, the bag must say what the live monitor said.
-        if analysis.live is None or analysis.live_differences:
-            print(f'analyze_bag {bags / name}: the replay of the bag and the live monitor '
-                  f'disagree: {live_line(analysis)} ({analysis.replay.joint_states} joint '
-                  'states replayed)', flush=True)
-            failures += 1
+        verdict = live_judgement(analysis)
+        if verdict is not None:
+            print(f'analyze_bag {bags / name}: {verdict} ({analysis.replay.joint_states} '
+                  'joint states replayed)', flush=True)
+        failures += not agrees_live(analysis)
     if analyses:
         print(f'\nthe recorded runs (analyze_bag {bags}/<case> --params-file <case>.yaml):')
         print(format_table(analyses, labels))
         print('figures and summaries:\n' + '\n'.join(f'  {path}' for path in written),
               flush=True)
     return failures
+
+
+def agrees_live(analysis):
+    """
+    Return whether the replay of a bag says what its live monitor said.
+
+    The proof by the recording. Differences that the live monitor's own
+    lost joint states explain (``live_explained``: it missed samples the
+    recorder kept, and only where its run is timed from and its settling
+    time differ) are no disagreement; any other is, and so is a bag
+    without a status of the monitor.
+    """
+    return analysis.live is not None and not analysis.live_differences
+
+
+def live_judgement(analysis):
+    """Return the line the demo prints of a bag's live verdict, None when all agree."""
+    from musculo_ros.tools.analyze_bag import live_line
+    if not agrees_live(analysis):
+        return f'the replay of the bag and the live monitor disagree: {live_line(analysis)}'
+    if analysis.live_explained:
+        return ('the replay of the bag and the live monitor differ only as its lost joint states '
+                f'explain: {live_line(analysis)}')
+    return None
 
 
 def passed(result):
