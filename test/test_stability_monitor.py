@@ -161,3 +161,12 @@ def test_the_status_counts_the_joint_states_the_monitor_missed_at_the_step(in_pr
     values = feeder.values()
     assert values['settling_from'] == 'first joint state after lost samples'
     assert values['joint_states_missed'] == '10'
+
+
+def test_the_monitor_keeps_joint_states_deeper_than_the_topic(in_process):
+    # Busy for seconds (a loaded machine), it still finds the samples of a step.
+    monitor = in_process.node(StabilityMonitor)
+    (joint_states,) = [s for s in monitor.subscriptions if s.topic_name == '/joint_states']
+    assert joint_states.qos_profile.depth == topics.MONITOR_JOINT_STATE_DEPTH
+    assert topics.MONITOR_JOINT_STATE_DEPTH > topics.JOINT_STATE_DEPTH
+    assert joint_states.qos_profile.reliability == topics.JOINT_STATES_QOS.reliability

@@ -44,7 +44,8 @@ class StabilityMonitor(Node):
         self.session = values['session'] or uuid.uuid4().hex[:12]
         self._core = MonitorCore(self._config, MonitorSettings.from_parameters(values))
         self._diagnostics = topics.publisher(self, topics.DIAGNOSTICS)
-        topics.subscription(self, topics.JOINT_STATES, self._on_joint_state)
+        topics.subscription(self, topics.JOINT_STATES, self._on_joint_state,
+                            depth=topics.MONITOR_JOINT_STATE_DEPTH)
         topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
         topics.subscription(self, topics.THETA_D, self._on_theta_d)
         # Steady clock: staleness and diagnostics must go on when /clock stops.

@@ -16,6 +16,7 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from musculo_ros.core import wire
+from musculo_ros.core.onset import RECENT_SAMPLES
 from musculo_ros.core.wire import CLOCK, COMMANDER_STATUS_NAME, DIAGNOSTICS  # noqa: F401
 from musculo_ros.core.wire import ENCODER_STATUS_NAME, HARDWARE_ID  # noqa: F401
 from musculo_ros.core.wire import JOINT_STATES, RECORDER_STATUS_NAME, STATUS_NAME  # noqa: F401
@@ -34,6 +35,12 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 # arrived meanwhile: 2 s at the 500 samples a wall second the demo sends.
 JOINT_STATE_DEPTH = 1000
 JOINT_STATES_QOS = QoSProfile(depth=JOINT_STATE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+# The stability monitor's subscription keeps deeper still: a monitor busy for longer
+# (descheduled on a machine loaded 5 to 7 times over) loses the samples of the step,
+# and times its run from after the loss. It keeps as many as its onset detector
+# replays (onset.RECENT_SAMPLES: 10 s of the demo, 5 s of a 1 kHz rig); full, they
+# take some 2 MB more than JOINT_STATE_DEPTH's.
+MONITOR_JOINT_STATE_DEPTH = RECENT_SAMPLES
 SETPOINTS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # /theta_d is latched: a node that joins late still learns the target.
 THETA_D_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -77,9 +84,17 @@ def contract(topic):
     return _CONTRACT.get(topic[1:] if topic.startswith('/') else topic)
 
 
-def subscription(node, topic, callback):
-    """Create ``node``'s subscription to ``topic`` with the topic's type and QoS."""
+def subscription(node, topic, callback, depth=None):
+    """
+    Create ``node``'s subscription to ``topic`` with the topic's type and QoS.
+
+    ``depth``: keep this many samples instead of the topic's depth (its
+    QoS otherwise the same, so that every publisher still matches).
+    """
     message_type, qos = _CONTRACT[topic]
+    if depth is not None:
+        qos = QoSProfile(depth=depth, history=qos.history, reliability=qos.reliability,
+                         durability=qos.durability)
     return node.create_subscription(message_type, topic, callback, qos)
 
 
