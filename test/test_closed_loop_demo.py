@@ -250,12 +250,12 @@ def _lost_step_bag(path, run, replayed, **changes):
                   settling_from='first joint state after lost samples')
     values['settling_time'] = f'{float(values["settling_time"]) - 0.06:.9g}'
     values.update(changes)
-    return write_run(path, run, statuses=[Status(3.5, STATUS_NAME, 0, values['state'],
-                                                  values)])
+    status = Status(3.5, STATUS_NAME, 0, values['state'], values)
+    return write_run(path, run, statuses=[status])
 
 
 def test_a_live_monitor_that_lost_the_step_passes_the_demo_with_its_line(
-        rig_run, tmp_path, config_dir, capsys):
+        rig_run, tmp_path, config_dir, capsys):  # noqa: F811 (the fixture imported)
     # The live monitor lost the samples at the step that the recorder kept: it timed the
     # run from after them. Its own count of losses explains it: said, and no failure.
     case = str(config_dir / 'paper_rig_stable.yaml')

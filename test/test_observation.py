@@ -239,7 +239,7 @@ def test_the_line_of_a_converged_run_says_its_settling_time_and_what_it_is_timed
 
 
 def stream_of(config, lost=()):
-    """Return the events of converged_replay's run, without the joint states stamped in ``lost``."""
+    """Return the events of converged_replay's run, less the joint states stamped in ``lost``."""
     tensions = command(config)
     events = [Target(0.0, config.theta_d), Setpoint(0.5011, tuple(tensions))] + [
         Joint(s.t, s) for s in run_of(config, [(0.5011, tensions)])

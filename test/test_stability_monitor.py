@@ -145,8 +145,8 @@ def test_a_divergence_is_logged_with_where_the_link_rests(in_process, paper_conf
     assert line.endswith(' rad, resting at a joint limit'), line
 
 
-def test_the_status_counts_the_joint_states_the_monitor_missed_at_the_step(in_process,
-                                                                          paper_config):
+def test_the_status_counts_the_joint_states_the_monitor_missed_at_the_step(
+        in_process, paper_config):
     config = paper_config('paper_sim_stable')
     feeder = Feeder(in_process, **_rig_parameters(config))
     forces = internal_force(config.geometry, config.theta_d, 7.84)

@@ -231,7 +231,7 @@ class MonitorCore:
 
     @property
     def joint_states_missed(self) -> int:
-        """Return the joint states missing from the current run, from its onset's gap on (0 before)."""
+        """Return the joint states missing from the current run, from its onset's gap on."""
         return 0 if self._counted is None else self._missed - self._run_base
 
     def check_stale(self, now: float) -> Change:
