@@ -315,3 +315,44 @@ def test_a_difference_without_a_loss_of_the_live_monitor_is_not_explained(paper_
         assert comparison.explained == []
         assert [d.split()[0] for d in comparison.differences] == ['settling_from',
                                                                   'settling_time']
+
+
+def test_joint_states_back_where_they_stopped_resume_the_run(paper_config):
+    # The monitor heard nothing for longer than stale_timeout of its own clock, but the
+    # stream's stamps go on from where they stopped: a pause in wall time, the same run.
+    config = paper_config('paper_rig_stable')
+    core = MonitorCore(config, SETTINGS)
+    events = stream_of(config)
+    for event in events[:400]:
+        if isinstance(event, Joint):
+            core.joint_state(event.sample, event.received)
+        elif isinstance(event, Target):
+            core.target(event.theta_d, event.received)
+        else:
+            core.setpoint(event.tensions, event.received)
+    assert core.check_stale(100.0).after is RunState.STALE
+    for event in events[400:]:
+        core.joint_state(event.sample, 100.0 + event.received)
+    full = replay(events, config, SETTINGS)
+    assert core.tracker.run == full.core.tracker.run == 1
+    assert core.tracker.state is RunState.CONVERGED
+    assert core.tracker.settling_time == full.core.tracker.settling_time
+    # A stream back with stamps past the timeout stopped in its own time: a new run.
+    core.check_stale(200.0)
+    last = events[-1].sample
+    core.joint_state(JointSample(last.t + 2.0 * SETTINGS.stale_timeout, last.theta, 0.0,
+                                 last.effort), 200.1)
+    assert core.tracker.run == 2
+
+
+def test_a_stale_within_a_run_that_went_on_is_no_state_of_it(paper_config):
+    config = paper_config('paper_rig_stable')
+    rep = converged_replay(config)
+    settling = f'{rep.core.tracker.settling_time:.9g}'
+    live = live_verdict(statuses_of('s', [
+        (1.2, 'converging', 'nan', 'command'), (1.5, 'stale', 'nan', 'command'),
+        (1.6, 'stale', 'nan', 'command'), (1.7, 'converging', 'nan', 'command'),
+        (3.7, 'converged', settling, 'command')]), last_joint=4.0)
+    assert live.states == (RunState.CONVERGING, RunState.CONVERGED)
+    assert 'went stale within a run that went on' in live.notes[0]
+    assert compare_live(live, rep).differences == []

@@ -218,6 +218,10 @@ class ConvergenceTracker:
         """No joint state for too long."""
         self._stale = True
 
+    def resume(self) -> None:
+        """The joint states came back where they stopped, in their own time: the run goes on."""
+        self._stale = False
+
     def update(self, t: float, theta: float, omega: float,
                effort: float | None = None) -> RunState:
         """Take one joint state at time ``t`` (s) and return the run's state."""

@@ -196,6 +196,11 @@ class MonitorCore:
         if len(self.publishers) > 1:
             # Two rigs' samples interleaved: judged by nobody (the status says ERROR).
             return Change(before, before, tracker.run)
+        if (before is RunState.STALE and self._last_stamp is not None
+                and 0.0 <= sample.t - self._last_stamp <= self.settings.stale_timeout):
+            # Silent in wall time only (this monitor, or the rig, descheduled on a loaded
+            # machine): the stream's own time went on from where it stopped, as did the run.
+            tracker.resume()
         self._count_gap(sample.t)
         after = tracker.update(sample.t, sample.theta, sample.omega, sample.effort)
         self._follow_run()
@@ -462,7 +467,18 @@ def live_verdict(statuses: Sequence[Status], last_joint: float,
     kept = [s for s in mine
             if not (RunState(s.values['state']) is RunState.STALE and s.stamp >= last_joint)] \
         or mine[:1]
-    states = [RunState(s.values['state']) for s in kept]
+    # A stale that its run outlived was a pause of the joint states in wall time, not in
+    # theirs (MonitorCore.joint_state resumes the run): no state of the run.
+    resumed, outlived = set(), set()
+    for status in reversed(kept):
+        if RunState(status.values['state']) is not RunState.STALE:
+            outlived.add(status.values['run'])
+        elif status.values['run'] in outlived:
+            resumed.add(id(status))
+    if resumed:
+        notes += ('the live monitor went stale within a run that went on (its joint states '
+                  'paused in wall time, not in their own)',)
+    states = [RunState(s.values['state']) for s in kept if id(s) not in resumed]
     distinct = tuple(s for k, s in enumerate(states) if k == 0 or s is not states[k - 1])
     last = kept[-1].values
     return LiveVerdict(sessions[-1], int(last['run'].rpartition('/')[2]), distinct,
