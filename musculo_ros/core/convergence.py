@@ -219,7 +219,7 @@ class ConvergenceTracker:
         self._stale = True
 
     def resume(self) -> None:
-        """The joint states came back where they stopped, in their own time: the run goes on."""
+        """Go on with the run: its joint states came back where they stopped, in their own time."""
         self._stale = False
 
     def update(self, t: float, theta: float, omega: float,

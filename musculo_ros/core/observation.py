@@ -457,7 +457,7 @@ def live_verdict(statuses: Sequence[Status], last_joint: float,
     if not mine:
         return None
     sessions = list(dict.fromkeys(s.values['session'] for s in mine))
-    notes = () if len(sessions) == 1 else (
+    notes: tuple[str, ...] = () if len(sessions) == 1 else (
         f'statuses of {len(sessions)} monitoring sessions ({", ".join(sessions)}): '
         f'those of {sessions[-1]} are compared',)
     mine = [s for s in mine if s.values['session'] == sessions[-1]]
