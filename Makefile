@@ -30,8 +30,12 @@ $(BUILD_STAMP): $(STAMP) $(SOURCES)
 	    || { echo 'colcon did not see an ament_python package: is catkin-pkg installed?' >&2; exit 1; }
 	touch $@
 
+# Two pytest-xdist workers, each in a DDS domain of its own (test/conftest.py); the tests
+# that share a module's fixture go to one worker together (--dist loadgroup).
+# TEST_WORKERS=0 runs the suite in this one process, as plain `pytest -q test` does.
+TEST_WORKERS ?= 2
 test: build
-	$(IN_INSTALL) pytest -q test
+	$(IN_INSTALL) pytest -q -n $(TEST_WORKERS) --dist loadgroup test
 
 demo: build
 	$(IN_INSTALL) bash scripts/demo.sh $(if $(VIEW),--view)

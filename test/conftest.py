@@ -14,12 +14,32 @@ def pytest_configure(config):
     # parallel runs (and other developers' runs) never see each other.
     # The domain is claimed, not drawn: a soak, a benchmark or a second test
     # run on the same machine never shares it (musculo_ros/tools/domains.py).
+    # Each pytest-xdist worker runs this hook in its own process, so each
+    # claims a domain of its own: two workers never hear each other's nodes.
+    # A domain given in MUSCULO_ROS_TEST_DOMAIN goes to one process only (the
+    # serial run, or the first worker gw0); the other workers claim theirs.
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    if 'MUSCULO_ROS_TEST_DOMAIN' in os.environ:
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    if 'MUSCULO_ROS_TEST_DOMAIN' in os.environ and worker == 'gw0':
         os.environ['ROS_DOMAIN_ID'] = os.environ['MUSCULO_ROS_TEST_DOMAIN']
     else:
         from musculo_ros.tools.domains import claim_domain
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
+
+
+def pytest_collection_modifyitems(config, items):
+    # With pytest-xdist's --dist loadgroup (make test), tests go one by one to
+    # whichever worker is free, except those that share a fixture of their
+    # module (a simulated run, a started demo, a Dask cluster): those go
+    # together to one worker, so that each such fixture still runs once.
+    for item in items:
+        fixtures = getattr(item, '_fixtureinfo', None)
+        if fixtures is None:
+            continue
+        shared = [definitions[-1] for definitions in fixtures.name2fixturedefs.values()
+                  if definitions and definitions[-1].scope in ('module', 'class', 'package')]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(scope='session')

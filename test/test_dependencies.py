@@ -83,6 +83,9 @@ TESTS = {
     'msgpack': Dependency(('python3-msgpack',)),
     'mujoco': Dependency(('python3-mujoco-pip',)),
     'pytest': Dependency(('python3-pytest',)),
+    'pytest-xdist': Dependency((), why='pip only: rosdistro has no key for pytest-xdist '
+                                       '(make test runs the suite on two workers with it)'),
+    'execnet': Dependency((), why="pytest-xdist's link to its workers: pytest-xdist brings it"),
     'hypothesis': Dependency(('python3-hypothesis',)),
     'yourdfpy': Dependency((), why='pip only: rosdistro has no key for yourdfpy (test_rig_'
                                    'description parses the URDF with it)'),
