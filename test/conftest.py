@@ -27,21 +27,6 @@ def pytest_configure(config):
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 
 
-def pytest_collection_modifyitems(config, items):
-    # With pytest-xdist's --dist loadgroup (make test), tests go one by one to
-    # whichever worker is free, except those that share a fixture of their
-    # module (a simulated run, a started demo, a Dask cluster): those go
-    # together to one worker, so that each such fixture still runs once.
-    for item in items:
-        fixtures = getattr(item, '_fixtureinfo', None)
-        if fixtures is None:
-            continue
-        shared = [definitions[-1] for definitions in fixtures.name2fixturedefs.values()
-                  if definitions and definitions[-1].scope in ('module', 'class', 'package')]
-        if shared:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-
-
 @pytest.fixture(scope='session')
 def config_dir():
     return REPO / 'config'
