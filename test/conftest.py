@@ -14,8 +14,13 @@ def pytest_configure(config):
     # parallel runs (and other developers' runs) never see each other.
     # The domain is claimed, not drawn: a soak, a benchmark or a second test
     # run on the same machine never shares it (musculo_ros/tools/domains.py).
+    # Each pytest-xdist worker runs this hook in its own process, so each
+    # claims a domain of its own: two workers never hear each other's nodes.
+    # A domain given in MUSCULO_ROS_TEST_DOMAIN goes to one process only (the
+    # serial run, or the first worker gw0); the other workers claim theirs.
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    if 'MUSCULO_ROS_TEST_DOMAIN' in os.environ:
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    if 'MUSCULO_ROS_TEST_DOMAIN' in os.environ and worker == 'gw0':
         os.environ['ROS_DOMAIN_ID'] = os.environ['MUSCULO_ROS_TEST_DOMAIN']
     else:
         from musculo_ros.tools.domains import claim_domain

@@ -84,6 +84,9 @@ TESTS = {
     'msgpack': Dependency(('python3-msgpack',)),
     'mujoco': Dependency(('python3-mujoco-pip',)),
     'pytest': Dependency(('python3-pytest',)),
+    'pytest-xdist': Dependency((), why='pip only: rosdistro has no key for pytest-xdist '
+                                       '(make test runs the suite on two workers with it)'),
+    'execnet': Dependency((), why="pytest-xdist's link to its workers: pytest-xdist brings it"),
     'hypothesis': Dependency(('python3-hypothesis',)),
     # test_rig_description parses the URDF with it.
     'yourdfpy': Dependency(('python3-yourdfpy-pip',)),  # rosdep/python.yaml, pip
