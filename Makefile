@@ -55,6 +55,7 @@ bench: build
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_closed_loop_load.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_encoder_driver.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py --foxglove
 	$(IN_INSTALL) python bench/bench_batch.py
 	$(IN_INSTALL) python bench/bench_mujoco.py
 	$(IN_INSTALL) python bench/bench_design_sweep.py
