@@ -30,12 +30,14 @@ $(BUILD_STAMP): $(STAMP) $(SOURCES)
 	    || { echo 'colcon did not see an ament_python package: is catkin-pkg installed?' >&2; exit 1; }
 	touch $@
 
-# Two pytest-xdist workers, each in a DDS domain of its own (test/conftest.py); each test
-# file runs whole on one worker (--dist loadfile), so a module's fixture (a simulated run,
-# the recorded demo, a Dask cluster) still runs once. (loadgroup would be finer, but
-# pytest-xdist 3.8 cannot name its groups on pytest 9.2, and runs such tests anywhere.)
-# TEST_WORKERS=0 runs the suite in this one process, as plain `pytest -q test` does.
-TEST_WORKERS ?= 2
+# One process by default. TEST_WORKERS=2 runs two pytest-xdist workers, each in a DDS
+# domain of its own (test/conftest.py); each test file runs whole on one worker (--dist
+# loadfile), so a module's fixture (a simulated run, the recorded demo, a Dask cluster)
+# still runs once. (loadgroup would be finer, but pytest-xdist 3.8 cannot name its groups
+# on pytest 9.2.) Not the default: beside a CPU hog two workers failed 2 of 1320 tests
+# (the hardware path's model deviation, a recording against a subscriber), which one
+# process passes under heavier load.
+TEST_WORKERS ?= 0
 test: build
 	$(IN_INSTALL) pytest -q -n $(TEST_WORKERS) --dist loadfile test
 
