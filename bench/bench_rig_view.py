@@ -17,15 +17,16 @@ their stamps (the view's own clock), and the CPU of every other process
 of the machine meanwhile (how quiet it was). The issue asks for at most 10 % of
 a core.
 
-Unless ``--no-floor``, rclpy's floor runs beside the view on the same joint
-states, in the same window: two bare subscribers of ``/joint_states``, each
-a process of its own on the view's executor (rclpy's EventsExecutor) with
-the wire contract's QoS and a callback that only counts. One takes rclpy
-messages, as any Python node of the package does; the other takes them
-serialized, as the view does (``core/joint_state_bytes``). Their CPU,
-taken as the view's, is what rclpy and the middleware cost before the
-view does anything: the view's CPU over the serialized floor is the
-view's own. Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and the
+Unless ``--no-floor``, rclpy's floor for a callback a joint state runs
+beside the view on the same joint states, in the same window: two bare
+subscribers of ``/joint_states``, each a process of its own on the view's
+executor (rclpy's EventsExecutor) with the wire contract's QoS and a
+callback that only counts. One takes rclpy messages, as any Python node of
+the package does; the other takes them serialized. Their CPU, taken as the
+view's, is what rclpy and the middleware cost a node that has a callback
+for each: the view has none (it takes what is queued at each drawing,
+serialized), and its CPU minus the serialized subscriber's says what that
+saves against what the drawing costs. Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and the
 domain one of this machine's free ones. The figures are also written,
 with the machine and the date, to section ``rig_view`` of the results
 file (``bench/results.json``, see ``bench/results.py``); with ``--foxglove``
@@ -54,8 +55,9 @@ def _free_port():
         return probe.getsockname()[1]
 
 
-# A bare subscriber of /joint_states, rclpy's floor for the view: argv[1] 'message' or
-# 'serialized' (raw). It prints how many joint states it took when stopped (SIGINT).
+# A bare subscriber of /joint_states, rclpy's floor for a callback a joint state:
+# argv[1] 'message' or 'serialized' (raw). It prints how many joint states it took
+# when stopped (SIGINT).
 FLOOR = """
 import sys
 import rclpy
@@ -83,7 +85,7 @@ FLOORS = ('message', 'serialized')
 
 
 def start_floors():
-    """Start the bare subscribers (rclpy's floor for the view); return {kind: process}."""
+    """Start the bare subscribers (rclpy's floor for a callback a joint state); return {kind: process}."""
     return {kind: subprocess.Popen([sys.executable, '-c', FLOOR, kind],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for kind in FLOORS}

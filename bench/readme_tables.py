@@ -305,19 +305,20 @@ def rig_view_table(section):
            f'{number(section["marker_rate_by_stamps_hz"])} | '
            f'{section["cpu_percent_of_core"]:.1f} % of one core |')
     if floor:
-        header += ' bare subscriber CPU: rclpy messages / serialized | rig_view over the latter |'
+        header += (' bare subscriber CPU, a callback a joint state: rclpy messages / serialized '
+                   '| rig_view minus the latter |')
         row += (f' {floor["message"]["cpu_percent_of_core"]:.1f} % / '
                 f'{floor["serialized"]["cpu_percent_of_core"]:.1f} % | '
-                f'{section["cpu_over_serialized_floor_percent_of_core"]:.1f} % |')
+                f'{section["cpu_over_serialized_floor_percent_of_core"]:+.1f} % |')
     lines = [
         f'`bench/bench_rig_view.py` (the installed `rig_view`{server}, `view_rate` '
         f'{settings["view_rate_hz"]:g} Hz, fed {settings["joint_state_rate_hz"]:g} joint '
         f'states/s from another process for {settings["duration_s"]:g} s; the marker rate '
         "counted over the arrays' stamps, the view's own clock; the CPU of all its threads, "
         'utime + stime'
-        + ("; beside it, on the same joint states in the same window, rclpy's floor: two "
-           'bare subscribers on the same executor, one taking rclpy messages, one taking '
-           'them serialized as the view does' if floor else '')
+        + ('; beside it, on the same joint states in the same window, two bare subscribers '
+           "on the view's executor with a callback for each joint state, one taking rclpy "
+           'messages, one taking them serialized' if floor else '')
         + f') on {machine_line(section)}:',
         '',
         header,

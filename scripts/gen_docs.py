@@ -241,14 +241,16 @@ def _rig_view_prose(section):
     if not floor:
         return text
     return text + (
-        ' Most of it is rclpy and the middleware taking 1000 joint states a second: a bare '
-        'subscriber that takes them as rclpy messages costs '
-        f'{floor["message"]["cpu_percent_of_core"]:.1f} %, one that takes them serialized '
-        f'{floor["serialized"]["cpu_percent_of_core"]:.1f} %. The view takes them serialized '
+        ' Beside it, a bare subscriber with a callback for each of the 1000 joint states a '
+        'second costs rclpy and the middleware '
+        f'{floor["message"]["cpu_percent_of_core"]:.1f} % taking them as rclpy messages, '
+        f'{floor["serialized"]["cpu_percent_of_core"]:.1f} % taking them serialized. The view '
+        'has no callback for each: at each drawing it takes all that are queued, serialized, '
         'and reads the angle from the bytes of each, held to the wire contract '
-        '(`core/joint_state_bytes.py`); what it adds over that floor, '
-        f'{section["cpu_over_serialized_floor_percent_of_core"]:.1f} %, is mostly drawing: a '
-        'scene, a MarkerArray of eight markers filled and published, at up to `view_rate`.')
+        '(`core/joint_state_bytes.py`), so its whole cost, drawing included (a scene and a '
+        'MarkerArray of eight markers at up to `view_rate`), is '
+        f'{section["cpu_over_serialized_floor_percent_of_core"]:+.1f} % of a core against the '
+        'serialized subscriber\'s.')
 
 
 def _batch_prose(section):

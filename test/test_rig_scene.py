@@ -1,11 +1,10 @@
 """The live view's scene: the muscles drawn as the model has them, the rate bound, staleness."""
 
-import math
 
 from conftest import PAPER_CASES
 from musculo_ros.core.rig_layout import drawn_link_length, rig_layout
 from musculo_ros.core.rig_scene import (GHOST, LINK, MUSCLE_COLOURS, MUSCLE_WIDTH, MUSCLES,
-                                        RateGate, rig_scene, ROUTING_POINTS, Shape,
+                                        rig_scene, ROUTING_POINTS, Shape,
                                         STALE_COLOUR, TEXT)
 import numpy as np
 import pytest
@@ -113,34 +112,3 @@ def test_stale_data_is_drawn_all_grey_and_says_stale(paper_config):
     # Where things are does not change: only how they look.
     for before, after in zip(fresh.primitives, stale.primitives):
         np.testing.assert_array_equal(before.points, after.points)
-
-
-@pytest.mark.parametrize('rate', [30.0, 7.0, 200.0])
-def test_the_gate_lets_at_most_rate_updates_a_second_through_1_khz_events(rate):
-    gate, passed = RateGate(rate), []
-    span = 10.0
-    for step in range(int(span * 1000) + 1):  # 1 kHz of simulated time, exact steps
-        now = step / 1000.0
-        if gate.due(now):
-            gate.passed(now)
-            passed.append(now)
-    assert len(passed) <= math.floor(span * rate) + 1
-    assert np.all(np.diff(passed) >= 1.0 / rate)
-    # And it does not starve: every gap is shorter than a period plus one event.
-    assert np.all(np.diff(passed) < 1.0 / rate + 1e-3 + 1e-12)
-
-
-def test_the_gate_says_how_long_until_the_next_update_may_pass():
-    gate = RateGate(16.0)  # times exact in binary: a period of 1/16 s
-    assert gate.remaining(5.0) == 0.0
-    gate.passed(5.0)
-    assert gate.remaining(5.03125) == pytest.approx(0.03125, abs=1e-12)
-    assert not gate.due(5.03125)
-    # Once that long has gone by, it is due.
-    assert gate.due(5.03125 + gate.remaining(5.03125)) and gate.remaining(5.2) == 0.0
-
-
-def test_the_gate_refuses_a_rate_that_is_no_positive_number():
-    for rate in (0.0, -1.0, math.nan, math.inf):
-        with pytest.raises(ValueError, match='rate must be a positive number of Hz'):
-            RateGate(rate)

@@ -98,6 +98,7 @@ def test_the_marker_rate_stays_at_most_view_rate_under_1_khz_joint_states(in_pro
     # Joint states 1 ms apart in their stamps, ten at a time and as fast as the
     # probe can send them, until the view has sent a good number of arrays.
     sent, deadline = 0, time.monotonic() + DEADLINE
+    began = time.monotonic()
     while len(viewer.arrays) < 12 and time.monotonic() < deadline:
         for _ in range(10):
             viewer.joint_state(1e-3 * sent, 0.3 * math.sin(1e-3 * sent))
@@ -105,12 +106,14 @@ def test_the_marker_rate_stays_at_most_view_rate_under_1_khz_joint_states(in_pro
         in_process.executor.spin_once(timeout_sec=0.001)
     assert len(viewer.arrays) >= 12
     assert viewer.spin_until(lambda: viewer.view.published == len(viewer.arrays))
-    arrays = list(viewer.arrays)
-    # Counted over the node's own clock, which stamps every array it sends.
-    stamps = [_stamp(array.markers[-1]) for array in arrays]
-    assert np.all(np.diff(stamps) >= 1.0 / VIEW_RATE - 1e-9)
-    assert len(arrays) <= math.floor((stamps[-1] - stamps[0]) * VIEW_RATE) + 1
-    assert sent > 10 * len(arrays), 'the joint states did not outpace the view'
+    took = time.monotonic() - began
+    # The view draws only at the ticks of its view_rate timer on the steady clock:
+    # at most one array a tick, counted here over the wall time it took.
+    assert len(viewer.arrays) <= math.floor(took * VIEW_RATE) + 1
+    # Each stamped on the node's own clock, in the order sent.
+    stamps = [_stamp(array.markers[-1]) for array in viewer.arrays]
+    assert np.all(np.diff(stamps) > 0.0)
+    assert sent > 10 * len(viewer.arrays), 'the joint states did not outpace the view'
 
 
 def test_joint_states_from_an_rclpy_publisher_are_read_from_their_bytes(in_process):

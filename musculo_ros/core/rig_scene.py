@@ -11,9 +11,7 @@ and the monitor's state. Each primitive has a fixed namespace and id, so
 a viewer replaces it in place. Stale data (no joint state for
 ``stale_timeout``) is drawn all grey and says so.
 
-:class:`RateGate` is what keeps the view at most ``view_rate`` a second
-of whichever clock the caller reads, whatever the joint-state rate. No
-ROS, no Foxglove: the sinks (:mod:`musculo_ros.nodes.rig_view`,
+No ROS, no Foxglove: the sinks (:mod:`musculo_ros.nodes.rig_view`,
 :mod:`musculo_ros.nodes.foxglove_view`) only translate the primitives.
 Points are (x, y, z) in metres in the frame ``rig_base`` of the URDF
 (:mod:`musculo_ros.core.rig_description`), z = 0.
@@ -22,7 +20,6 @@ Points are (x, y, z) in metres in the frame ``rig_base`` of the URDF
 from dataclasses import dataclass
 import enum
 import functools
-import math
 from typing import NamedTuple, Optional, Sequence, Tuple
 
 from musculo_ros.core.model import RigGeometry
@@ -212,31 +209,3 @@ def rig_scene(geometry: RigGeometry, link_length: float, max_tension: float, the
     return RigScene(BASE_FRAME, float(theta), theta_d, forces, monitor_state, stale,
                     tuple(primitives))
 
-
-class RateGate:
-    """
-    Lets an update through at most once per ``1 / rate`` seconds of the caller's clock.
-
-    Over any span of T seconds at most ``floor(T rate) + 1`` updates pass,
-    however often :meth:`due` is asked.
-    """
-
-    def __init__(self, rate: float):
-        if not (math.isfinite(rate) and rate > 0.0):
-            raise ValueError(f'rate must be a positive number of Hz, got {rate}')
-        self._period = 1.0 / rate
-        self._last: Optional[float] = None
-
-    def due(self, now: float) -> bool:
-        """Return whether an update may go out at ``now`` (s)."""
-        return self._last is None or now - self._last >= self._period
-
-    def remaining(self, now: float) -> float:
-        """Return how long (s) from ``now`` until an update may go out (0: now)."""
-        if self._last is None:
-            return 0.0
-        return max(0.0, self._period - (now - self._last))
-
-    def passed(self, now: float) -> None:
-        """Note that an update went out at ``now`` (s)."""
-        self._last = now

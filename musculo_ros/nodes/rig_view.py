@@ -14,10 +14,13 @@ clock whatever the joint-state rate; the first one begins with
 ``DELETEALL``. No joint state for ``stale_timeout`` (wall clock): all grey,
 and the text says stale. Malformed messages are dropped with one
 throttled warning naming the field, as every node of the package does.
-Joint states come serialized and are read from their bytes
-(:mod:`musculo_ros.core.joint_state_bytes`), each held to the wire
-contract: at 1 kHz a Python message for each cost about as much as all of
-the view's own work, which draws only the newest.
+Joint states are not taken one callback each: the view draws only the
+newest, so at each drawing it takes all that are queued (a
+:class:`PolledSubscription`, the wire contract's depth of 1000) and reads
+them from their bytes (:mod:`musculo_ros.core.joint_state_bytes`), each
+held to the wire contract. At 1 kHz a callback for each, even on
+serialized messages, cost rclpy more than all of the view's own work
+(``bench/bench_rig_view.py`` measures that floor).
 
 It also publishes the URDF of :mod:`musculo_ros.core.rig_description` on
 ``/robot_description`` (``std_msgs/String``, transient local, as
@@ -29,7 +32,6 @@ machine with no ROS installation to watch it on. The scene itself is
 computed in :mod:`musculo_ros.core.rig_scene`; this node only wires it up.
 """
 
-import math
 import sys
 import time
 
@@ -38,14 +40,16 @@ from musculo_ros.core.joint_state_bytes import JointStateBytes
 from musculo_ros.core.node_parameters import RIG_VIEW_PARAMETERS
 from musculo_ros.core.rig_description import rig_urdf
 from musculo_ros.core.rig_layout import drawn_link_length
-from musculo_ros.core.rig_scene import RateGate, rig_scene, RigScene, Shape
+from musculo_ros.core.rig_scene import rig_scene, RigScene, Shape
 from musculo_ros.nodes import topics
 from musculo_ros.nodes.node_support import declare_rig, run
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -57,8 +61,6 @@ MARKERS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 ROBOT_DESCRIPTION_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                    reliability=ReliabilityPolicy.RELIABLE)
 
-# How much sooner than a view period the node's clock is asked again (s).
-_TRY_SLACK = 1e-3
 _MARKER_TYPES = {Shape.LINE_STRIP: Marker.LINE_STRIP, Shape.LINE_LIST: Marker.LINE_LIST,
                  Shape.SPHERES: Marker.SPHERE_LIST, Shape.TEXT: Marker.TEXT_VIEW_FACING}
 
@@ -137,12 +139,47 @@ class MarkerRefill:
         return array
 
 
+class PolledSubscription:
+    """
+    A subscription no executor takes from: its owner takes what is queued when it chooses.
+
+    rclpy has no public call for this; it is rclpy's own subscription
+    handle, taken from as rclpy's executors take from it, on ``node``'s
+    rcl node (so the graph shows ``node`` subscribed) but not among the
+    node's subscriptions, which an executor would wake for each message.
+    The topic is resolved (namespace, remappings) by rcl, as for any
+    subscription.
+    """
+
+    def __init__(self, node: Node, message_type, topic: str, qos: QoSProfile,
+                 raw: bool = True):
+        self._message_type, self._raw = message_type, raw
+        check_is_valid_msg_type(message_type)  # which also loads its type support
+        with node.handle:
+            self._handle = _rclpy.Subscription(node.handle, message_type,
+                                               node.resolve_topic_name(topic),
+                                               qos.get_c_qos_profile())
+
+    def take_all(self):
+        """Yield each message queued, oldest first (bytes if raw), until none is left."""
+        with self._handle:
+            while True:
+                taken = self._handle.take_message(self._message_type, self._raw)
+                if taken is None:
+                    return
+                yield taken[0]
+
+    def destroy(self) -> None:
+        """Destroy the subscription (before its node)."""
+        self._handle.destroy_when_not_in_use()
+
+
 class RigView(Node):
     """Draws the rig as it moves, at most view_rate times a second."""
 
     executable = 'rig_view'
-    # node_support.run spins it with rclpy's EventsExecutor: at 1 kHz joint states
-    # the SingleThreadedExecutor's wait-set rebuilds took most of the view's CPU.
+    # node_support.run spins it with rclpy's EventsExecutor: its timers cost less
+    # than the SingleThreadedExecutor's wait-set rebuilds, view_rate times a second.
     executor_class = EventsExecutor
 
     def __init__(self, **options):
@@ -154,11 +191,6 @@ class RigView(Node):
         self._link_length = drawn_link_length(config.geometry)
         self._joint_name = values['joint_name']
         self._stale_timeout = values['stale_timeout']
-        self._gate = RateGate(values['view_rate'])
-        # A cheap first check on the monotonic clock, so that most joint states
-        # cost no reading of the node's clock; the gate on that clock decides.
-        self._next_try = -math.inf
-        self._try_period = 1.0 / values['view_rate'] - _TRY_SLACK
         self._refill = MarkerRefill()
         self._foxglove = None
         if values['foxglove']:
@@ -180,18 +212,21 @@ class RigView(Node):
                                                       ROBOT_DESCRIPTION_QOS)
             self._description.publish(String(data=rig_urdf(config,
                                                            joint_name=self._joint_name)))
-        # Joint states come serialized (see core/joint_state_bytes): at 1 kHz a
-        # Python message for each costs about as much as all the rest of the view.
+        # Joint states are taken queued and serialized at each drawing (see the module):
+        # at 1 kHz a callback for each costs more than the rest of the view.
         joint_state_type, joint_state_qos = topics.contract(topics.JOINT_STATES)
         self._joint_states = JointStateBytes(
             self._joint_name, lambda data: deserialize_message(data, joint_state_type),
             serialize_message)
-        self.create_subscription(joint_state_type, topics.JOINT_STATES, self._on_joint_state,
-                                 joint_state_qos, raw=True)
+        self._joint_state_queue = PolledSubscription(self, joint_state_type,
+                                                     topics.JOINT_STATES, joint_state_qos)
         topics.subscription(self, topics.TENSION_SETPOINTS, self._on_setpoint)
         topics.subscription(self, topics.THETA_D, self._on_theta_d)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics)
-        # Steady clock: staleness must show when /clock stops with the joint states.
+        # The only drawing is at this timer's ticks: at most view_rate a second of
+        # the steady clock, whatever the input rates and the node's clock (sim time
+        # may run faster than the wall), and staleness shows when /clock stops with
+        # the joint states.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / values['view_rate'], self._tick, clock=steady)
 
@@ -201,17 +236,20 @@ class RigView(Node):
         self.get_logger().warning(topics.dropped_text(topic, error),
                                   throttle_duration_sec=topics.WARN_THROTTLE)
 
-    def _on_joint_state(self, data):
-        # The view's busiest path (every joint state): kept to the few steps it needs.
-        try:
-            self._theta = self._joint_states.position(data)
-        except ValueError as error:
-            return self._drop(topics.JOINT_STATES, error)
-        now = self._last_joint_state = time.monotonic()
-        self._stale = False
-        self._dirty = True
-        if now >= self._next_try:
-            self._publish_if_due()
+    def _take_joint_states(self):
+        # Every one queued is held to the contract; the newest accepted is drawn.
+        taken = False
+        for data in self._joint_state_queue.take_all():
+            try:
+                self._theta = self._joint_states.position(data)
+            except ValueError as error:
+                self._drop(topics.JOINT_STATES, error)
+                continue
+            taken = True
+        if taken:
+            self._last_joint_state = time.monotonic()
+            self._stale = False
+            self._dirty = True
 
     def _on_setpoint(self, message):
         try:
@@ -239,15 +277,16 @@ class RigView(Node):
     # --- output --------------------------------------------------------------
 
     def _changed(self):
-        self._dirty = True
-        self._publish_if_due()
+        self._dirty = True  # drawn at the next tick
 
     def _tick(self):
+        self._take_joint_states()
         if (self._last_joint_state is not None and not self._stale
                 and time.monotonic() - self._last_joint_state > self._stale_timeout):
             self._stale = True
             self._dirty = True
-        self._publish_if_due()
+        if self._dirty and self._theta is not None:
+            self._draw()
 
     def scene(self) -> RigScene:
         """Return the scene as it stands (there must have been a joint state)."""
@@ -255,26 +294,17 @@ class RigView(Node):
                          self._theta_d, self._tensions, self._monitor_state,
                          self._stale_timeout if self._stale else None)
 
-    def _publish_if_due(self):
-        if not self._dirty or self._theta is None or time.monotonic() < self._next_try:
-            return
-        now = self.get_clock().now()
-        seconds = now.nanoseconds * 1e-9
-        if not self._gate.due(seconds):
-            # The next tick or message after that sends the newest state; until then
-            # a joint state costs no reading of the node's clock.
-            self._next_try = time.monotonic() + self._gate.remaining(seconds)
-            return
+    def _draw(self):
         scene = self.scene()
-        self._markers.publish(self._refill.fill(scene, now.to_msg(), delete_all=self._first))
+        stamp = self.get_clock().now().to_msg()
+        self._markers.publish(self._refill.fill(scene, stamp, delete_all=self._first))
         if self._foxglove is not None:
             self._foxglove.log(scene, time.time_ns())
-        self._gate.passed(seconds)
-        self._next_try = time.monotonic() + self._try_period
         self._first = self._dirty = False
         self.published += 1
 
     def destroy_node(self):
+        self._joint_state_queue.destroy()
         if self._foxglove is not None:
             self._foxglove.close()
             self._foxglove = None
