@@ -26,8 +26,9 @@ the package does; the other takes them serialized. Their CPU, taken as the
 view's, is what rclpy and the middleware cost a node that has a callback
 for each: the view has none (it takes what is queued at each drawing,
 serialized), and its CPU minus the serialized subscriber's says what that
-saves against what the drawing costs. Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and the
-domain one of this machine's free ones. The figures are also written,
+saves against what the drawing costs. Unless set,
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and the domain one of this
+machine's free ones. The figures are also written,
 with the machine and the date, to section ``rig_view`` of the results
 file (``bench/results.json``, see ``bench/results.py``); with ``--foxglove``
 to section ``rig_view_foxglove``.
@@ -85,7 +86,7 @@ FLOORS = ('message', 'serialized')
 
 
 def start_floors():
-    """Start the bare subscribers (rclpy's floor for a callback a joint state); return {kind: process}."""
+    """Start the bare subscribers (a callback a joint state); return {kind: process}."""
     return {kind: subprocess.Popen([sys.executable, '-c', FLOOR, kind],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for kind in FLOORS}

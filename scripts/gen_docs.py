@@ -250,7 +250,7 @@ def _rig_view_prose(section):
         '(`core/joint_state_bytes.py`), so its whole cost, drawing included (a scene and a '
         'MarkerArray of eight markers at up to `view_rate`), is '
         f'{section["cpu_over_serialized_floor_percent_of_core"]:+.1f} % of a core against the '
-        'serialized subscriber\'s.')
+        "serialized subscriber's.")
 
 
 def _batch_prose(section):

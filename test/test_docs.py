@@ -80,7 +80,7 @@ def test_the_live_views_floor_is_on_the_performance_page(tmp_path):
     path.write_text(json.dumps(figures))
     section = gen_docs.performance_page(path).split('## The live view: rig_view')[1]
     section = section.split('\n## ')[0]
-    assert '| 6.5 % of one core | 8.2 % / 4.8 % | 1.8 % |' in section
+    assert '| 6.5 % of one core | 8.2 % / 4.8 % | +1.8 % |' in section
     assert 'took 30010 (messages) and 30011 (serialized)' in section
     assert '6.5 % is within it' in section
 

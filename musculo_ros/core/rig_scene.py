@@ -208,4 +208,3 @@ def rig_scene(geometry: RigGeometry, link_length: float, max_tension: float, the
                                 text=scene_text(theta, theta_d, monitor_state, stale_for)))
     return RigScene(BASE_FRAME, float(theta), theta_d, forces, monitor_state, stale,
                     tuple(primitives))
-
