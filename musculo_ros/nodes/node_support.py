@@ -10,6 +10,9 @@ and on Ctrl-C, SIGTERM or an external shutdown destroy the node and shut
 down cleanly (:mod:`musculo_ros.nodes.shutdown` says how a signal is
 taken); a bad parameter, a bad parameter file or an unknown parameter
 name ends the process with one line and exit status 2.
+:func:`take_queued` and :class:`PolledSubscription` take what a
+subscription has queued without a callback each (the recorder and
+rig_view).
 """
 
 import difflib
@@ -29,7 +32,9 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
+from rclpy.type_support import check_is_valid_msg_type
 
 # Longest a stop request waits for the spin loop (s).
 _STOP_POLL = 0.1
@@ -206,3 +211,49 @@ def run(node_class, args=None):
             rclpy.try_shutdown()
             shutdown.finished()
     return getattr(node, 'exit_status', 0)
+
+
+def take_queued(handle, message_type, raw: bool = True, limit: int | None = None):
+    """
+    Yield each message queued on a subscription handle, oldest first, until none is left.
+
+    As rclpy's executors take from it, but without a wait set and a callback
+    for each: an executor spends many times longer on a message than taking
+    it does. ``raw``: the messages as bytes. ``limit``: at most that many.
+    """
+    taken = 0
+    while limit is None or taken < limit:
+        with handle:
+            message = handle.take_message(message_type, raw)
+        if message is None:
+            return
+        taken += 1
+        yield message[0]
+
+
+class PolledSubscription:
+    """
+    A subscription no executor takes from: its owner takes what is queued when it chooses.
+
+    rclpy has no public call for this; it is rclpy's own subscription
+    handle on ``node``'s rcl node (so the graph shows ``node`` subscribed),
+    but not among the node's subscriptions, which an executor would wake for
+    at each message. The topic is resolved by rcl (namespace, remappings),
+    as for any subscription.
+    """
+
+    def __init__(self, node, message_type, topic: str, qos: QoSProfile, raw: bool = True):
+        self._message_type, self._raw = message_type, raw
+        check_is_valid_msg_type(message_type)  # which also loads its type support
+        with node.handle:
+            self._handle = _rclpy.Subscription(node.handle, message_type,
+                                               node.resolve_topic_name(topic),
+                                               qos.get_c_qos_profile())
+
+    def take_all(self):
+        """Yield each message queued, oldest first (bytes if raw), until none is left."""
+        return take_queued(self._handle, self._message_type, self._raw)
+
+    def destroy(self) -> None:
+        """Destroy the subscription (before its node)."""
+        self._handle.destroy_when_not_in_use()

@@ -53,14 +53,16 @@ from musculo_ros.core.recording import Durability, History, Liveliness, Qos, ref
 from musculo_ros.core.recording import Reliability, requested_qos
 from musculo_ros.core.vocabulary import Level
 from musculo_ros.nodes import topics
-from musculo_ros.nodes.node_support import declare_parameters, run
+from musculo_ros.nodes.node_support import declare_parameters, run, take_queued
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# Queue depth of every subscription: a stalled recorder keeps up to this many.
-RECORD_DEPTH = 1000
+# Queue depth of every subscription: a stalled recorder keeps up to this many
+# (the middleware's threads go on receiving). 10 s of a 1 kHz rig: at 1000, a
+# recorder descheduled for 1.4 s beside a CPU hog lost 0.4 s of joint states.
+RECORD_DEPTH = 10000
 # On a stop: keep taking messages until none came for QUIET_TIME, at most
 # DRAIN_TIME, so that the drain, the close and the teardown fit in the
 # forced-exit grace of shutdown.GRACE (1.5 s) even while publishers still send.
@@ -203,12 +205,8 @@ class Recorder(Node):
 
     def _take_queued(self, topic):
         subscription = self._recorded[topic].subscription
-        for _ in range(RECORD_DEPTH):
-            with subscription.handle:
-                taken = subscription.handle.take_message(subscription.msg_type, True)
-            if taken is None:
-                break
-            self._record(topic, taken[0])
+        for data in take_queued(subscription.handle, subscription.msg_type, limit=RECORD_DEPTH):
+            self._record(topic, data)
 
     def _record(self, topic, data):
         if self.stop_requested:

@@ -16,8 +16,8 @@ and the text says stale. Malformed messages are dropped with one
 throttled warning naming the field, as every node of the package does.
 Joint states are not taken one callback each: the view draws only the
 newest, so at each drawing it takes all that are queued (a
-:class:`PolledSubscription`, the wire contract's depth of 1000) and reads
-them from their bytes (:mod:`musculo_ros.core.joint_state_bytes`), each
+:class:`musculo_ros.nodes.node_support.PolledSubscription`, the wire
+contract's depth of 1000) and reads them from their bytes (:mod:`musculo_ros.core.joint_state_bytes`), each
 held to the wire contract. At 1 kHz a callback for each, even on
 serialized messages, cost rclpy more than all of the view's own work
 (``bench/bench_rig_view.py`` measures that floor).
@@ -42,14 +42,12 @@ from musculo_ros.core.rig_description import rig_urdf
 from musculo_ros.core.rig_layout import drawn_link_length
 from musculo_ros.core.rig_scene import rig_scene, RigScene, Shape
 from musculo_ros.nodes import topics
-from musculo_ros.nodes.node_support import declare_rig, run
+from musculo_ros.nodes.node_support import declare_rig, PolledSubscription, run
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -137,41 +135,6 @@ class MarkerRefill:
             _fill_marker(marker, primitive, scene.frame, stamp)
             array.markers.append(marker)
         return array
-
-
-class PolledSubscription:
-    """
-    A subscription no executor takes from: its owner takes what is queued when it chooses.
-
-    rclpy has no public call for this; it is rclpy's own subscription
-    handle, taken from as rclpy's executors take from it, on ``node``'s
-    rcl node (so the graph shows ``node`` subscribed) but not among the
-    node's subscriptions, which an executor would wake for each message.
-    The topic is resolved (namespace, remappings) by rcl, as for any
-    subscription.
-    """
-
-    def __init__(self, node: Node, message_type, topic: str, qos: QoSProfile,
-                 raw: bool = True):
-        self._message_type, self._raw = message_type, raw
-        check_is_valid_msg_type(message_type)  # which also loads its type support
-        with node.handle:
-            self._handle = _rclpy.Subscription(node.handle, message_type,
-                                               node.resolve_topic_name(topic),
-                                               qos.get_c_qos_profile())
-
-    def take_all(self):
-        """Yield each message queued, oldest first (bytes if raw), until none is left."""
-        with self._handle:
-            while True:
-                taken = self._handle.take_message(self._message_type, self._raw)
-                if taken is None:
-                    return
-                yield taken[0]
-
-    def destroy(self) -> None:
-        """Destroy the subscription (before its node)."""
-        self._handle.destroy_when_not_in_use()
 
 
 class RigView(Node):
