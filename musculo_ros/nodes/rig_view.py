@@ -17,8 +17,9 @@ throttled warning naming the field, as every node of the package does.
 Joint states are not taken one callback each: the view draws only the
 newest, so at each drawing it takes all that are queued (a
 :class:`musculo_ros.nodes.node_support.PolledSubscription`, the wire
-contract's depth of 1000) and reads them from their bytes (:mod:`musculo_ros.core.joint_state_bytes`), each
-held to the wire contract. At 1 kHz a callback for each, even on
+contract's depth of 1000) and reads them from their bytes
+(:mod:`musculo_ros.core.joint_state_bytes`), each held to the wire
+contract. At 1 kHz a callback for each, even on
 serialized messages, cost rclpy more than all of the view's own work
 (``bench/bench_rig_view.py`` measures that floor).
 
