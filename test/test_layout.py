@@ -31,7 +31,6 @@ PACKAGES = (musculo_ros.core, musculo_ros.can, musculo_ros.bag, musculo_ros.peer
 # The modules without a test file of their own, and why.
 UNTESTED = {
     'musculo_ros.core.errors': 'one exception class, tested where each module raises it',
-    'musculo_ros.nodes.node_support': "the nodes' shared plumbing, tested through every node",
 }
 # The module table: a line per module, its path first, its test file last.
 LAYOUT = REPO / 'docs' / 'layout.md'
