@@ -56,6 +56,7 @@ bench: build
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_sim_rig.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_closed_loop_load.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_encoder_driver.py
+	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_encoder_driver.py --rate 1000 --duration 30
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py
 	$(IN_INSTALL) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST python bench/bench_rig_view.py --foxglove
 	$(IN_INSTALL) python bench/bench_batch.py

@@ -64,8 +64,13 @@ what the driver adds.
 
 Unless set, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is LOCALHOST and
 ``ROS_DOMAIN_ID`` a random domain in 1..100. The figures are also written,
-with the machine and the date, to section ``encoder_driver`` of the
-results file (``bench/results.json``, see ``bench/results.py``).
+with the machine and the date, to a section of the results file
+(``bench/results.json``, see ``bench/results.py``) named by the rate:
+``encoder_driver`` at the default 9,000 frames/s (a saturated bus: none
+may be lost), ``encoder_driver_<rate>`` at any other (``make bench`` also
+runs ``--rate 1000 --duration 30`` into ``encoder_driver_1000``: a real
+encoder on a 1 ms cyclic timer, 30,000 frames for the p99 latency and the
+CPU), so that one run never replaces the other.
 """
 
 import argparse
@@ -109,6 +114,8 @@ MICRO_FRAMES = 20000  # frames through the driver's frame path in-process
 RECV_FRAMES = 3000  # frames queued for the timing of the driver bus's recv
 BATCH = MAX_BATCH  # frames per batch of the in-process timing of full batches
 FLOOR_TOPIC = 'joint_states_floor'  # the bare relay's joint states (--floor)
+DEFAULT_RATE = 9000.0  # frames/s offered by default: a saturated 1 Mbit/s bus
+SECTION = 'encoder_driver'  # the results file's section of the default rate
 
 
 class Receiver(Node):
@@ -765,7 +772,7 @@ def limit_of(figures, costs):
               'publishing, is what bounds it')
     if lost == 0:
         words += (f'; at {figures["send_rate_hz"]:,.0f} frames/s offered, this run is '
-                  'bounded by what it offers (a saturated bus), not by the driver')
+                  'bounded by what it offers, not by the driver')
     return words, ceiling
 
 
@@ -824,14 +831,20 @@ def print_summary(figures, costs, settings, limit):
           + (' (hung)' if f['driver_hung'] else ''))
 
 
+def section_name(rate):
+    """Return the results file's section of a run at ``rate`` frames/s (see above)."""
+    return SECTION if rate == DEFAULT_RATE else f'{SECTION}_{rate:g}'
+
+
 def main(argv=None):
     """Run the benchmark, print its figures and write them; return the exit status."""
     claim_own_domain()  # before any node starts: they inherit it
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--duration', type=float, default=60.0,
                         help='seconds of frames to send (default 60)')
-    parser.add_argument('--rate', type=float, default=9000.0,
-                        help='frames per second offered (default 9000)')
+    parser.add_argument('--rate', type=float, default=DEFAULT_RATE,
+                        help=f'frames per second offered (default {DEFAULT_RATE:g}; another '
+                             f'rate writes section {SECTION}_<rate>)')
     parser.add_argument('--idle', type=float, default=2.0,
                         help='seconds of the driver idle, for its base load (default 2)')
     parser.add_argument('--drain', type=float, default=1.0,
@@ -874,8 +887,8 @@ def main(argv=None):
     section.update(figures)
     section.update({'frame_path_in_process_us': costs, 'frames_per_s_one_core': ceiling,
                     'limit': limit})
-    print(f'figures written to {write_section("encoder_driver", section, args.results)} '
-          '(encoder_driver)')
+    name = section_name(args.rate)
+    print(f'figures written to {write_section(name, section, args.results)} ({name})')
     return 0
 
 
