@@ -5,12 +5,13 @@ Print the speed tables, in Markdown, from the benchmarks' results file.
 
 Each section of the file (written by ``bench/bench_model.py``,
 ``bench/bench_sim_rig.py``, ``bench/bench_closed_loop_load.py``,
-``bench/bench_encoder_driver.py`` and the other ``bench/bench_*.py``) gives
-one table, under a line naming the benchmark, the machine and the date of
-the measurement. A section that is missing is left out with a note on
-stderr, as is a warning for a run shorter than the benchmark's default
-or on a machine where other processes were busy meanwhile. Needs no ROS: it only
-reads the file. ``scripts/gen_docs.py`` puts the same tables (:func:`tables`) into
+``bench/bench_encoder_driver.py``, at 9,000 and at 1,000 frames/s, and the
+other ``bench/bench_*.py``) gives one table, under a line naming the
+benchmark, the machine and the date of the measurement. A section that is
+missing is left out with a note on stderr, as is a warning for a run
+shorter than the benchmark's default or on a machine where other processes
+were busy meanwhile. Needs no ROS: it only reads the file.
+``scripts/gen_docs.py`` puts the same tables (:func:`tables`) into
 ``docs/performance.md``, with the prose around them.
 """
 
@@ -23,8 +24,11 @@ from results import DEFAULT_PATH, read_results
 
 # Settings below which a run is only a check, not a figure to publish.
 FULL_RUNS = {'sim_rig': ('duration_s', 30.0), 'closed_loop_load': ('duration_s', 15.0),
-             'encoder_driver': ('duration_s', 60.0), 'rig_view': ('duration_s', 30.0),
-             'rig_view_foxglove': ('duration_s', 30.0), 'design_sweep': ('designs', 48)}
+             'encoder_driver': ('duration_s', 60.0), 'encoder_driver_1000': ('duration_s', 30.0),
+             'rig_view': ('duration_s', 30.0), 'rig_view_foxglove': ('duration_s', 30.0),
+             'design_sweep': ('designs', 48)}
+# A 1 Mbit/s classical CAN bus carries about 7,400 to 9,000 eight-byte frames a second.
+SATURATED_BUS_HZ = 7400.0
 # Other processes busy more than this (% of one core) while a benchmark ran: not quiet.
 BUSY_OTHERS = 10.0
 CONFIGURATION_TITLES = {
@@ -256,8 +260,7 @@ def encoder_table(section):
     share = f' ({100.0 * lost / transported:.1f} %)' if transported and lost else ''
     latency = section['latency_send_to_joint_state_ms']
     path = section['frame_path_in_process_us']
-    # A 1 Mbit/s classical CAN bus carries about 7,400 to 9,000 eight-byte frames a second.
-    saturated = ', a saturated 1 Mbit/s bus,' if settings['rate_hz'] >= 7400 else ''
+    saturated = ', a saturated 1 Mbit/s bus,' if settings['rate_hz'] >= SATURATED_BUS_HZ else ''
     return [
         f'`bench/bench_encoder_driver.py` (`encoder_driver` offered {settings["rate_hz"]:g} '
         f'CiA 406 TPDO1 frames/s{saturated} for {settings["duration_s"]:g} s over python-can '
@@ -527,6 +530,7 @@ def design_sweep_table(section):
 
 TABLES = (('model', model_table), ('sim_rig', sim_rig_table),
           ('closed_loop_load', load_table), ('encoder_driver', encoder_table),
+          ('encoder_driver_1000', encoder_table),
           ('batch', batch_table), ('mujoco', mujoco_table), ('rig_view', rig_view_table),
           ('rig_view_foxglove', rig_view_table), ('design_sweep', design_sweep_table))
 

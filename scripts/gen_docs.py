@@ -209,26 +209,73 @@ def _load_prose(section):
         'the simulated time.')
 
 
+# Issue #19's goals for encoder_driver, by the rate offered (frames/s): at a real encoder's
+# 1 ms cyclic timer a p99 latency and a CPU share; on a saturated bus no frame lost.
+ENCODER_GOALS = {1000.0: {'latency_p99_ms': 1.0, 'cpu_percent_of_core': 15.0},
+                 9000.0: {'frames_lost': 0}}
+
+
+def _goal(met):
+    return '(goal met)' if met else '(goal missed)'
+
+
 def _encoder_prose(section):
+    rate = section['settings']['rate_hz']
+    goals = ENCODER_GOALS.get(rate, {})
     latency = section['latency_send_to_joint_state_ms']
     path = section['frame_path_in_process_us']
     lost = section['frames_lost_by_driver']
+    cpu = section['cpu_driver_percent_of_core']
+    batch = section['frames_per_joint_state']
     frame_cost = path['bus_recv_queued_frame_us'] + path['decode_unwrap_velocity_us']
     state_cost = path['joint_state_build_us'] + path['publish_one_reader_us']
-    met = 'meets' if latency['p99'] < 1.0 else 'misses'
-    losses = 'None is lost: every frame delivered was decoded' if lost == 0 else \
-        f'{lost} were lost'
-    return (
-        'The goal of the hardware path was none lost by the driver and a p99 latency under '
-        f'1 ms. {losses}. '
-        f'The p99 of {number(latency["p99"], 2)} ms {met} the goal; what stands between is '
-        f'Python: each frame costs about {frame_cost:.0f} µs to receive and decode on the '
-        f'reader thread, each joint state about {state_cost:.0f} µs to build and publish (one '
-        f'goes out for every {number(section["frames_per_joint_state"], 2)} frames at this rate), '
-        "and the driver, the sender and the bench's receiver share the cores, so a frame may "
-        "wait for one. At the 500 frames/s of the rig's 2 ms cyclic timer every frame gets "
-        'its own joint state. A compiled driver (C++ with ros2_canopen) would be the way to '
-        'sub-millisecond tails.')
+    verdicts = []
+    if 'latency_p99_ms' in goals:
+        verdicts.append(f"p99 from a frame's send to its joint state at most "
+                        f'{goals["latency_p99_ms"]:g} ms: {number(latency["p99"], 2)} ms '
+                        + _goal(latency['p99'] <= goals['latency_p99_ms']))
+    if 'cpu_percent_of_core' in goals:
+        verdicts.append(f'the driver on at most {goals["cpu_percent_of_core"]:g} % of one core: '
+                        f'{cpu:.1f} % ' + _goal(cpu <= goals['cpu_percent_of_core']))
+    if 'frames_lost' in goals:
+        verdicts.append('no frame lost by the driver: '
+                        + ('every frame delivered was decoded' if lost == 0 else f'{lost} lost')
+                        + ' ' + _goal(lost <= goals['frames_lost']))
+    where = (', a saturated bus' if rate >= readme_tables.SATURATED_BUS_HZ else
+             f", a real encoder's {1e3 / rate:g} ms cyclic timer")
+    text = (f"Issue #19's goals at {rate:,.0f} frames/s{where}: " + '; '.join(verdicts) + '.'
+            if verdicts else f'No goal of issue #19 is set at {rate:,.0f} frames/s.')
+    if 'frames_lost' not in goals:
+        text += (' None is lost: every frame delivered was decoded.' if lost == 0 else
+                 f' {lost} frames were lost by the driver.')
+    if 'latency_p99_ms' not in goals:
+        text += (f' The p99 latency, {number(latency["p99"], 2)} ms, has no goal at this rate: '
+                 "the goal of a p99 of at most 1 ms is set at a real encoder's 1,000 frames/s, "
+                 'which `make bench` measures into a section of its own.')
+    to_socket = section['latency_send_to_driver_socket_ms']
+    from_socket = section['latency_driver_socket_to_joint_state_ms']
+    text += (f" Split at the joint state's stamp (the kernel's receive time at the driver's "
+             f'socket), the p99 is {number(to_socket["p99"], 2)} ms from the send to the '
+             f"driver's socket and {number(from_socket['p99'], 2)} ms from there to the joint "
+             'state here (p50 '
+             f'{number(to_socket["p50"], 2)} and {number(from_socket["p50"], 2)} ms). Each frame '
+             f'costs about {frame_cost:.0f} µs of CPU to receive and decode on the reader '
+             f'thread, each joint state about {state_cost:.0f} µs to build and publish (one '
+             f'goes out for every {number(batch, 2)} frames at this rate): about '
+             f'{rate * (frame_cost + state_cost / batch) * 1e-4:.1f} % of one core at '
+             f"{rate:,.0f} frames/s, the rest of the driver's CPU being its waking a batch, "
+             "its DDS and executor threads and the GIL. The driver, the sender and the bench's "
+             'receiver share the cores, so a frame may wait for one.')
+    floor = section.get('rclpy_floor')
+    if floor:
+        text += (f" A bare relay beside it on the same frames (rclpy's floor: no lifecycle, "
+                 'checks, unwrapping or velocity) reached a p99 of '
+                 f'{number(floor["latency_send_to_joint_state_ms"]["p99"], 2)} ms on '
+                 f'{floor["cpu_percent_of_core"]:.1f} % of one core.')
+    if latency['p99'] > 1.0:
+        text += (' A compiled driver (C++ with ros2_canopen) would be the way to '
+                 'sub-millisecond tails.')
+    return text
 
 
 def _rig_view_prose(section):
@@ -448,7 +495,8 @@ def _design_sweep_prose(section):
 
 PERFORMANCE_PROSE = {
     'sim_rig': _sim_rig_prose, 'closed_loop_load': _load_prose,
-    'encoder_driver': _encoder_prose, 'batch': _batch_prose, 'mujoco': _mujoco_prose,
+    'encoder_driver': _encoder_prose, 'encoder_driver_1000': _encoder_prose,
+    'batch': _batch_prose, 'mujoco': _mujoco_prose,
     'design_sweep': _design_sweep_prose,
     'rig_view': _rig_view_prose, 'rig_view_foxglove': _rig_view_prose,
 }
@@ -456,6 +504,7 @@ PERFORMANCE_TITLES = {
     'model': 'The model and the analysis', 'sim_rig': 'sim_rig',
     'closed_loop_load': 'The closed loop: what the nodes cost',
     'encoder_driver': 'The hardware path: encoder_driver',
+    'encoder_driver_1000': "The hardware path at a real encoder's rate: 1,000 frames/s",
     'batch': "Many trajectories: basin_map's engine",
     'mujoco': 'Against MuJoCo, and one trajectory against scipy',
     'rig_view': 'The live view: rig_view',

@@ -85,6 +85,54 @@ def test_the_live_views_floor_is_on_the_performance_page(tmp_path):
     assert '6.5 % is within it' in section
 
 
+def _encoder_sections(path, **changes):
+    """Return the two encoder_driver sections of the page made from ``changes`` to the file."""
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    for name, (rate, p99_ms, cpu_percent, lost) in changes.items():
+        section = copy.deepcopy(figures['encoder_driver'])
+        section['settings'].update(rate_hz=rate, duration_s=30.0)
+        section['latency_send_to_joint_state_ms'] = {'p50': 0.41, 'p99': p99_ms, 'max': 2.5}
+        section['cpu_driver_percent_of_core'] = cpu_percent
+        section['frames_lost_by_driver'] = lost
+        figures[name] = section
+    path.write_text(json.dumps(figures))
+    page = gen_docs.performance_page(path)
+    return [page.split(title)[1].split('\n## ')[0] if title in page else None
+            for title in (gen_docs.PERFORMANCE_TITLES['encoder_driver'],
+                          gen_docs.PERFORMANCE_TITLES['encoder_driver_1000'])]
+
+
+def test_the_encoder_driver_at_1000_frames_per_s_is_beside_the_9000_with_its_goals(tmp_path):
+    at_9000, at_1000 = _encoder_sections(tmp_path / 'results.json',
+                                         encoder_driver=(9000.0, 3.5, 58.0, 0),
+                                         encoder_driver_1000=(1000.0, 0.87, 11.4, 0))
+    assert 'offered 1000 CiA 406 TPDO1 frames/s for 30 s' in at_1000
+    assert '| p50 0.41 ms, p99 0.87 ms, max 2.5 ms | 11 % of one core,' in at_1000
+    assert 'at most 1 ms: 0.87 ms (goal met)' in at_1000
+    assert 'on at most 15 % of one core: 11.4 % (goal met)' in at_1000
+    assert 'no frame lost by the driver: every frame delivered was decoded (goal met)' in at_9000
+    assert at_9000.count('(goal') == 1  # no latency or CPU goal at 9000 frames/s
+
+
+def test_the_encoder_driver_goals_missed_are_said_so(tmp_path):
+    at_9000, at_1000 = _encoder_sections(tmp_path / 'results.json',
+                                         encoder_driver=(9000.0, 3.5, 58.0, 3),
+                                         encoder_driver_1000=(1000.0, 1.5, 20.0, 0))
+    assert 'no frame lost by the driver: 3 lost (goal missed)' in at_9000
+    assert 'at most 1 ms: 1.5 ms (goal missed)' in at_1000
+    assert 'on at most 15 % of one core: 20.0 % (goal missed)' in at_1000
+
+
+def test_a_results_file_without_the_1000_frames_per_s_run_still_makes_the_page(tmp_path):
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    figures.pop('encoder_driver_1000', None)
+    path = tmp_path / 'results.json'
+    path.write_text(json.dumps(figures))
+    page = gen_docs.performance_page(path)
+    assert gen_docs.PERFORMANCE_TITLES['encoder_driver_1000'] not in page
+    assert "the goal of a p99 of at most 1 ms is set at a real encoder's 1,000 frames/s" in page
+
+
 def test_every_table_names_the_cpu_the_cores_the_date_and_the_commit():
     figures = json.loads(gen_docs.RESULTS.read_text())
     for name, section in figures.items():
