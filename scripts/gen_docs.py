@@ -263,9 +263,15 @@ def _encoder_prose(section):
              f'thread, each joint state about {state_cost:.0f} µs to build and publish (one '
              f'goes out for every {number(batch, 2)} frames at this rate): about '
              f'{rate * (frame_cost + state_cost / batch) * 1e-4:.1f} % of one core at '
-             f"{rate:,.0f} frames/s, the rest of the driver's CPU being its waking a batch, "
-             "its DDS and executor threads and the GIL. The driver, the sender and the bench's "
-             'receiver share the cores, so a frame may wait for one.')
+             f'{rate:,.0f} frames/s, against the {cpu:.1f} % measured, '
+             f'{section["cpu_driver_idle_percent_of_core"]:.1f} % of it idle load (its timers, '
+             "the reader's receive timeouts); the rest is waking for each batch, its DDS and "
+             "executor threads and the GIL. The driver, the sender and the bench's receiver "
+             'share the cores, so a frame may wait for one.')
+    others = section.get('cpu_others_percent_of_core')
+    if others is not None and others > readme_tables.BUSY_OTHERS:
+        text += (f' Other processes took {others:.0f} % of one core meanwhile: the figures are '
+                 'indicative only.')
     floor = section.get('rclpy_floor')
     if floor:
         text += (f" A bare relay beside it on the same frames (rclpy's floor: no lifecycle, "

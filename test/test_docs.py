@@ -85,7 +85,7 @@ def test_the_live_views_floor_is_on_the_performance_page(tmp_path):
     assert '6.5 % is within it' in section
 
 
-def _encoder_sections(path, **changes):
+def _encoder_sections(path, others=0.5, **changes):
     """Return the two encoder_driver sections of the page made from ``changes`` to the file."""
     figures = json.loads(gen_docs.RESULTS.read_text())
     for name, (rate, p99_ms, cpu_percent, lost) in changes.items():
@@ -94,6 +94,7 @@ def _encoder_sections(path, **changes):
         section['latency_send_to_joint_state_ms'] = {'p50': 0.41, 'p99': p99_ms, 'max': 2.5}
         section['cpu_driver_percent_of_core'] = cpu_percent
         section['frames_lost_by_driver'] = lost
+        section['cpu_others_percent_of_core'] = others
         figures[name] = section
     path.write_text(json.dumps(figures))
     page = gen_docs.performance_page(path)
@@ -112,15 +113,29 @@ def test_the_encoder_driver_at_1000_frames_per_s_is_beside_the_9000_with_its_goa
     assert 'on at most 15 % of one core: 11.4 % (goal met)' in at_1000
     assert 'no frame lost by the driver: every frame delivered was decoded (goal met)' in at_9000
     assert at_9000.count('(goal') == 1  # no latency or CPU goal at 9000 frames/s
+    assert 'indicative' not in at_1000
 
 
-def test_the_encoder_driver_goals_missed_are_said_so(tmp_path):
-    at_9000, at_1000 = _encoder_sections(tmp_path / 'results.json',
+def test_the_encoder_driver_goals_missed_and_a_busy_machine_are_said_so(tmp_path):
+    at_9000, at_1000 = _encoder_sections(tmp_path / 'results.json', others=150.0,
                                          encoder_driver=(9000.0, 3.5, 58.0, 3),
                                          encoder_driver_1000=(1000.0, 1.5, 20.0, 0))
     assert 'no frame lost by the driver: 3 lost (goal missed)' in at_9000
     assert 'at most 1 ms: 1.5 ms (goal missed)' in at_1000
     assert 'on at most 15 % of one core: 20.0 % (goal missed)' in at_1000
+    assert 'Other processes took 150 % of one core meanwhile' in at_1000
+
+
+def test_make_benchs_two_encoder_driver_runs_write_the_two_sections_the_page_shows():
+    import bench_encoder_driver  # noqa: I100 - bench/, on the path gen_docs set
+    makefile = (REPO / 'Makefile').read_text()
+    runs = re.findall(r'python bench/bench_encoder_driver.py(.*)', makefile)
+    rates = [float(re.search(r'--rate (\S+)', run).group(1)) if '--rate' in run
+             else bench_encoder_driver.DEFAULT_RATE for run in runs]
+    names = [bench_encoder_driver.section_name(rate) for rate in rates]
+    assert names == ['encoder_driver', 'encoder_driver_1000']
+    shown = [name for name, _ in readme_tables.TABLES]
+    assert set(names) <= set(shown) and set(names) <= set(gen_docs.PERFORMANCE_PROSE)
 
 
 def test_a_results_file_without_the_1000_frames_per_s_run_still_makes_the_page(tmp_path):
