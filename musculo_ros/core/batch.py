@@ -400,7 +400,10 @@ def _one_trajectory(theta: float, omega: float, t_end: float, constants: tuple[f
     while t < t_end:
         if steps + rejected > max_steps:
             return theta, omega, steps, rejected, False
-        step = min(h, t_end - t)
+        # min(h, t_end - t), written out as are the min, max and squares below: numba
+        # compiles its min, max and x ** 2 as functions of their own (a few tenths of a
+        # second of the first call). Each as Python's min or max picks, NaN alike.
+        step = t_end - t if t_end - t < h else h
         kt2, ko2 = rhs(theta + step * (_A21 * kt1), omega + step * (_A21 * ko1), constants)
         kt3, ko3 = rhs(theta + step * (_A31 * kt1 + _A32 * kt2),
                        omega + step * (_A31 * ko1 + _A32 * ko2), constants)
@@ -418,40 +421,45 @@ def _one_trajectory(theta: float, omega: float, t_end: float, constants: tuple[f
         kt7, ko7 = rhs(new_theta, new_omega, constants)
         err_t = step * (_E1 * kt1 + _E3 * kt3 + _E4 * kt4 + _E5 * kt5 + _E6 * kt6 + _E7 * kt7)
         err_o = step * (_E1 * ko1 + _E3 * ko3 + _E4 * ko4 + _E5 * ko5 + _E6 * ko6 + _E7 * ko7)
-        scale_t = atol + rtol * max(abs(theta), abs(new_theta))
-        scale_o = atol + rtol * max(abs(omega), abs(new_omega))
-        error = math.sqrt(0.5 * ((err_t / scale_t) ** 2 + (err_o / scale_o) ** 2))
-        safe_error = max(error, 1e-10)
+        scale_t = atol + rtol * (abs(new_theta) if abs(new_theta) > abs(theta) else abs(theta))
+        scale_o = atol + rtol * (abs(new_omega) if abs(new_omega) > abs(omega) else abs(omega))
+        ratio_t, ratio_o = err_t / scale_t, err_o / scale_o
+        error = math.sqrt(0.5 * (ratio_t * ratio_t + ratio_o * ratio_o))
+        safe_error = 1e-10 if 1e-10 > error else error
         if error <= 1.0:
             factor = _SAFETY * safe_error ** -_ALPHA * previous_error ** _BETA
-            factor = min(max(factor, _MIN_FACTOR), _MAX_FACTOR)
+            largest = _MAX_FACTOR
             theta, omega = new_theta, new_omega
             kt1, ko1 = kt7, ko7
             t = t_end if step >= t_end - t else t + step
-            previous_error = max(error, 1e-4)
+            previous_error = 1e-4 if 1e-4 > error else error
             steps += 1
         else:
-            factor = min(max(_SAFETY * safe_error ** -0.2, _MIN_FACTOR), 1.0)
+            factor = _SAFETY * safe_error ** -0.2
+            largest = 1.0
             rejected += 1
-        h = min(step * factor, max_step)
+        factor = _MIN_FACTOR if _MIN_FACTOR > factor else factor
+        factor = largest if largest < factor else factor
+        h = max_step if max_step < step * factor else step * factor
     return theta, omega, steps, rejected, True
 
 
 def _run_batch(theta0: FloatArray, omega0: FloatArray, t_end: float,
                constants: tuple[float, ...], rtol: float, atol: float, first_step: float,
-               max_step: float, max_steps: int
-               ) -> tuple[FloatArray, FloatArray, CountArray, CountArray,
-                          npt.NDArray[np.bool_]]:
-    """Integrate every trajectory of a chunk, one after another (see _integrate_compiled)."""
-    count = theta0.size
-    theta, omega = np.empty(count), np.empty(count)
-    steps, rejected = np.empty(count, np.int64), np.empty(count, np.int64)
-    finished = np.empty(count, np.bool_)
-    for i in range(count):
+               max_step: float, max_steps: int, theta: FloatArray, omega: FloatArray,
+               steps: CountArray, rejected: CountArray, finished: npt.NDArray[np.bool_]
+               ) -> None:
+    """
+    Integrate every trajectory of a chunk, one after another, into the arrays given.
+
+    The results go into ``theta`` ... ``finished``, the caller's (see
+    _integrate_compiled): allocating them here would compile numba's
+    ``np.empty`` for three dtypes, some 0.3 s of the first call.
+    """
+    for i in range(theta0.size):
         theta[i], omega[i], steps[i], rejected[i], finished[i] = _one_trajectory(
             theta0[i], omega0[i], t_end, constants, rtol, atol, first_step, max_step,
             max_steps)
-    return theta, omega, steps, rejected, finished
 
 
 _COMPILED: dict[str, Any] = {}
@@ -467,17 +475,21 @@ def _compiled() -> tuple[Callable[..., Any], int]:
         # would the original's.
         namespace = dict(globals())
 
-        def compile_in_namespace(function: Callable[..., Any]) -> Any:
+        def compile_in_namespace(function: Callable[..., Any], inner: bool = True) -> Any:
             copy = types.FunctionType(function.__code__, namespace, function.__name__,
                                       function.__defaults__)
             copy.__qualname__ = function.__qualname__
-            # nogil: the threads of _integrate_compiled run it at once.
-            compiled = numba.njit(cache=True, nogil=True)(copy)
+            # nogil: the threads of _integrate_compiled run it at once. An inner function
+            # (called only by compiled code) needs neither the wrappers through which
+            # Python or C would call it nor a cache entry of its own (the cached
+            # _run_batch holds its code): theirs were some 0.4 s of the first call.
+            compiled = numba.njit(cache=not inner, nogil=True, no_cpython_wrapper=inner,
+                                  no_cfunc_wrapper=inner)(copy)
             namespace[function.__name__] = compiled
             return compiled
         compile_in_namespace(peq_reduced)
         compile_in_namespace(_one_trajectory)
-        _COMPILED['run'] = compile_in_namespace(_run_batch)
+        _COMPILED['run'] = compile_in_namespace(_run_batch, inner=False)
         # numba's own count (NUMBA_NUM_THREADS, by default the CPUs this process may use;
         # numba.config sets its names at import, where mypy does not see them).
         _COMPILED['threads'] = int(getattr(numba.config, 'NUMBA_NUM_THREADS'))
@@ -510,8 +522,8 @@ def _integrate_compiled(theta: FloatArray, omega: FloatArray, t_end: float,
 
     def chunk(start: int) -> None:
         part = slice(start, start + _THREAD_CHUNK)
-        (result.theta[part], result.omega[part], result.steps[part], result.rejected[part],
-         finished[part]) = run(theta[part], omega[part], *arguments)
+        run(theta[part], omega[part], *arguments, result.theta[part], result.omega[part],
+            result.steps[part], result.rejected[part], finished[part])
     starts = range(0, count, _THREAD_CHUNK)
     if threads > 1 and len(starts) > 1:
         pool = ThreadPoolExecutor(min(threads, len(starts)))
