@@ -483,8 +483,11 @@ def _compiled() -> tuple[Callable[..., Any], int]:
             # (called only by compiled code) needs neither the wrappers through which
             # Python or C would call it nor a cache entry of its own (the cached
             # _run_batch holds its code): theirs were some 0.4 s of the first call.
-            compiled = numba.njit(cache=not inner, nogil=True, no_cpython_wrapper=inner,
-                                  no_cfunc_wrapper=inner)(copy)
+            # no_*_wrapper are options of numba's CPU target that its hints for njit
+            # leave out, hence the dict.
+            options: dict[str, Any] = {'cache': not inner, 'nogil': True,
+                                       'no_cpython_wrapper': inner, 'no_cfunc_wrapper': inner}
+            compiled = numba.njit(**options)(copy)
             namespace[function.__name__] = compiled
             return compiled
         compile_in_namespace(peq_reduced)
