@@ -28,7 +28,7 @@ simulator's :func:`musculo_ros.core.dynamics.peq_derivative` (the
 model's ``acceleration`` for one state, written with :mod:`math`) on one
 sine and one cosine instead of eight. It is faster on a large batch (the
 figures are in the performance page, from ``bench/results.json``). The
-compilation takes a second or two; numba caches it (``cache=True``, keyed
+compilation takes about a second; numba caches it (``cache=True``, keyed
 on the CPU it was compiled for), so that only the first process on a
 machine pays it. Not worth it for a small batch, and never paid by a
 node (nothing imports numba until a large batch asks for it). Without
