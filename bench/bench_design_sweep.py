@@ -8,13 +8,13 @@ Run inside the install tree. The workload is the README's sweep, cut
 short: the first ``--designs`` Sobol designs (seed 0) of the default
 design space (d1, d2, b1, b2) on the rig's own case, each with
 ``--robustness`` perturbed rigs simulated for 10 s, run by the tool's own
-steps (:func:`musculo_ros.tools.design_sweep.run_on_dask`: one task a
+steps (:func:`musculo_ros.tools.sweep_dask.run_on_dask`: one task a
 chunk, each finished chunk written as a Parquet part by the client) on an
 embedded ``LocalCluster(processes=True, threads_per_worker=1)`` of 1 and
 of 2 workers, both started first and then used in turn (1, 2, 1, 2 ...)
 so that a change in the machine's load falls on both; the best of
 ``--repeats`` runs each. The chunk size is the tool's default for 2
-workers (:func:`~musculo_ros.tools.design_sweep.default_chunk`), the same
+workers (:func:`~musculo_ros.tools.sweep_dask.default_chunk`), the same
 for both, so that they run the same tasks.
 
 Measured, for each worker count:
@@ -59,7 +59,8 @@ import time
 
 from machine import (cpu_seconds, load_average, machine_info, other_cpu_seconds,
                      process_cpu_seconds, utc_now)
-from musculo_ros.tools import design_sweep
+from musculo_ros.core.design_space import evaluate_chunk
+from musculo_ros.tools import design_sweep, sweep_dask, sweep_dataset
 from results import check_source_tree, DEFAULT_PATH, write_section
 
 WORKERS = (1, 2)
@@ -103,7 +104,7 @@ def _warm(client):
 def _sweep(client, spec, designs, chunk, pids):
     """Run the sweep once on ``client``; return its figures."""
     from distributed import get_task_stream
-    tasks = len(design_sweep.chunk_bounds(len(designs), chunk))
+    tasks = len(sweep_dataset.chunk_bounds(len(designs), chunk))
     workers = len(pids)
     ours = {os.getpid(), *pids.values(), *_children()}
     with tempfile.TemporaryDirectory(prefix='bench_design_sweep-') as out:
@@ -111,13 +112,13 @@ def _sweep(client, spec, designs, chunk, pids):
         client_cpu = time.process_time()
         with get_task_stream(client) as stream:
             began_wall, began = time.time(), time.perf_counter()
-            design_sweep.run_on_dask(client, spec, designs, out, chunk, list(range(tasks)))
+            sweep_dask.run_on_dask(client, spec, designs, out, chunk, list(range(tasks)))
             wall = time.perf_counter() - began
             ended_wall = began_wall + wall
         client_cpu = time.process_time() - client_cpu
         worker_cpu = _cpu(pids) - worker_cpu
         others = other_cpu_seconds(snapshot, process_cpu_seconds(), ours)
-        table = design_sweep.read_dataset(out)
+        table = sweep_dataset.read_dataset(out)
     rigs = sum(table.column('rigs').to_pylist())
     refused = sum(table.column('invalid_rigs').to_pylist())
     spans = {}
@@ -181,13 +182,13 @@ def _empty_tasks(client):
 
 def _part_cost(spec, designs, chunk):
     """Return (bytes of one chunk's result pickled, seconds to write it as a part)."""
-    columns = design_sweep.evaluate_chunk(spec, range(chunk), designs[:chunk])
+    columns = evaluate_chunk(spec, range(chunk), designs[:chunk])
     size = len(pickle.dumps(columns, protocol=pickle.HIGHEST_PROTOCOL))
     with tempfile.TemporaryDirectory(prefix='bench_design_sweep-') as out:
-        design_sweep.write_part(out, spec.space, 0, columns)  # pyarrow's first call
+        sweep_dataset.write_part(out, spec.space, 0, columns)  # pyarrow's first call
         began = time.perf_counter()
         for k in range(PART_WRITES):
-            design_sweep.write_part(out, spec.space, k + 1, columns)
+            sweep_dataset.write_part(out, spec.space, k + 1, columns)
         write = (time.perf_counter() - began) / PART_WRITES
     return size, write
 
@@ -230,7 +231,7 @@ def main(argv=None):
         '--designs', str(args.designs), '--robustness', str(args.robustness),
         '--out', os.path.join(tempfile.gettempdir(), 'bench_design_sweep-unused')])
     spec, designs, _ = design_sweep.prepare(tool_args)
-    chunk = design_sweep.default_chunk(spec, designs, max(WORKERS))
+    chunk = sweep_dask.default_chunk(spec, designs, max(WORKERS))
     part_bytes, part_write = _part_cost(spec, designs, chunk)
     clusters = {}
     try:
@@ -261,9 +262,9 @@ def main(argv=None):
                      'repeats': args.repeats, 'sampling': 'sobol', 'seed': 0,
                      'ranges': 'the default (d1, d2, b1, b2)', 't_end_s': spec.robustness.t_end,
                      'case': 'config/paper_rig_stable.yaml', 'chunk': chunk,
-                     'tasks': len(design_sweep.chunk_bounds(len(designs), chunk)),
-                     'task_seconds_aimed': design_sweep.TASK_SECONDS,
-                     'chunks_per_worker': design_sweep.CHUNKS_PER_WORKER},
+                     'tasks': len(sweep_dataset.chunk_bounds(len(designs), chunk)),
+                     'task_seconds_aimed': sweep_dask.TASK_SECONDS,
+                     'chunks_per_worker': sweep_dask.CHUNKS_PER_WORKER},
         'cluster_start_s': {str(w): clusters[w]['start_s'] for w in WORKERS},
         'worker_first_imports_s': {str(w): clusters[w]['warm_s'] for w in WORKERS},
         'runs': {str(w): found for w, found in runs.items()},

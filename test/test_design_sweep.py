@@ -1,4 +1,4 @@
-"""design_sweep on Dask: equal to a serial run, resumable, robust to a lost worker; bad input."""
+"""design_sweep, the tool: resumable after SIGINT, its refusals, its report; shared sweeps."""
 
 import json
 import os
@@ -8,8 +8,7 @@ import subprocess
 
 from conftest import executable, wait_until
 from musculo_ros.core.config import config_from_file, load_parameter_file
-from musculo_ros.tools import design_sweep
-import numpy as np
+from musculo_ros.tools import design_sweep, sweep_dask, sweep_dataset
 import psutil
 import pytest
 
@@ -22,29 +21,22 @@ SWEEP = ['--range', 'd1', '0.1', '0.3', '--range', 'd2', '0.1', '0.3', '--design
 WAIT = 300.0
 # The tests that start a LocalCluster (worker processes) carry the marker `cluster`
 # (pytest.ini): `make test` runs them; `pytest -m cluster` selects them, `-m 'not cluster'`
-# leaves them out.
+# leaves them out. The sweep, its reference run and their comparison are shared with
+# test_sweep_dask.py and test_sweep_dataset.py.
 
 
-def _prepared(out, *extra):
+def prepared(out, *extra):
+    """Return (args, spec, designs) of SWEEP into ``out``, checked as the tool checks them."""
     args = design_sweep.build_parser().parse_args([*SWEEP, '--out', str(out), *extra])
     spec, designs, _ = design_sweep.prepare(args)
     return args, spec, designs
 
 
-def _dataset_text(out):
+def dataset_text(out):
+    """Return the dataset of ``out`` as text, for a comparison to the bit."""
     # Same code on the same inputs: the datasets must agree to the bit, NaN included
     # (repr of a float round-trips it exactly).
-    return json.dumps(design_sweep.read_dataset(str(out)).to_pydict(), sort_keys=True)
-
-
-@pytest.fixture(scope='module')
-def client():
-    from distributed import Client, LocalCluster
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
-    with Client(cluster) as dask_client:
-        yield dask_client
-    cluster.close()
+    return json.dumps(sweep_dataset.read_dataset(str(out)).to_pydict(), sort_keys=True)
 
 
 @pytest.fixture(scope='module')
@@ -53,43 +45,9 @@ def serial(tmp_path_factory):
     out = tmp_path_factory.mktemp('serial')
     args = design_sweep.build_parser().parse_args([*SWEEP, '--out', str(out)])
     spec, designs, inputs = design_sweep.prepare(args)
-    chunk, pending = design_sweep.open_dataset(args, inputs, len(designs), 2)
-    design_sweep.run_serial(spec, designs, str(out), chunk, pending)
+    chunk, pending = sweep_dataset.open_dataset(args, inputs, len(designs), 2)
+    sweep_dask.run_serial(spec, designs, str(out), chunk, pending)
     return out
-
-
-@pytest.mark.cluster
-def test_the_results_on_dask_equal_a_serial_run_on_the_same_seed(client, serial, tmp_path):
-    args, spec, designs = _prepared(tmp_path)
-    chunks = list(range(len(design_sweep.chunk_bounds(len(designs), 3))))
-    design_sweep.run_on_dask(client, spec, designs, str(tmp_path), 3, chunks)
-    assert len(list(tmp_path.glob('part-*.parquet'))) == len(chunks)
-    assert _dataset_text(tmp_path) == _dataset_text(serial)
-
-
-@pytest.mark.cluster
-def test_a_worker_killed_mid_sweep_is_replaced_and_the_results_are_complete(
-        client, serial, tmp_path):
-    args, spec, designs = _prepared(tmp_path)
-    killed = []
-
-    def kill_a_busy_worker(_chunk, _designs):
-        if killed:
-            return
-        busy = [address for address, keys in client.processing().items() if keys]
-        assert busy, 'no task running when the first chunk ended'
-        pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
-        os.kill(pid, signal.SIGKILL)
-        killed.append(pid)
-
-    chunks = list(range(len(designs)))
-    design_sweep.run_on_dask(client, spec, designs, str(tmp_path), 1, chunks,
-                             kill_a_busy_worker)
-    assert killed
-    assert _dataset_text(tmp_path) == _dataset_text(serial)
-    # The nanny started a new worker process in place of the killed one.
-    assert wait_until(lambda: len(client.scheduler_info()['workers']) == 2, timeout=WAIT)
-    assert killed[0] not in client.run(os.getpid).values()
 
 
 def _children(pid):
@@ -126,7 +84,7 @@ def test_a_resume_after_sigint_gives_the_dataset_of_an_uninterrupted_run(serial,
     assert f'{12 - parts} to run' in done.stderr
     # Not a terminal: the plain progress line, the last one at the end.
     assert re.fullmatch(r'design_sweep: 12/12 designs, \d+ s', done.stderr.splitlines()[-1])
-    assert _dataset_text(out) == _dataset_text(serial)
+    assert dataset_text(out) == dataset_text(serial)
 
 
 def test_a_second_run_into_the_same_directory_needs_resume_and_the_same_inputs(
@@ -184,10 +142,10 @@ def test_an_unwritable_output_is_one_line_naming_it_and_exit_2(tmp_path, capsys)
 
 def test_the_best_designs_parameter_files_load_and_the_figures_are_written(
         serial, tmp_path, capsys):
-    args, spec, designs = _prepared(serial, '--write-params', str(tmp_path / 'params'),
-                                    '--figures', str(tmp_path / 'figures'), '--best', '3',
-                                    '--min-probability', '0')
-    table = design_sweep.read_dataset(str(serial))
+    args, spec, designs = prepared(serial, '--write-params', str(tmp_path / 'params'),
+                                   '--figures', str(tmp_path / 'figures'), '--best', '3',
+                                   '--min-probability', '0')
+    table = sweep_dataset.read_dataset(str(serial))
     assert design_sweep.report(args, spec, designs, table) == 0
     files = sorted((tmp_path / 'params').glob('design_*.yaml'))
     assert 1 <= len(files) <= 3
@@ -202,11 +160,3 @@ def test_the_best_designs_parameter_files_load_and_the_figures_are_written(
         assert (tmp_path / 'figures' / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     printed = capsys.readouterr().out
     assert all(str(path) in printed for path in files)
-
-
-def test_the_parts_of_a_dataset_hold_every_design_once(serial):
-    table = design_sweep.read_dataset(str(serial))
-    assert table.column('design').to_pylist() == list(range(12))
-    probability = np.array(table.column('p_converge').to_pylist(), dtype=float)
-    assert np.all((probability[np.isfinite(probability)] >= 0)
-                  & (probability[np.isfinite(probability)] <= 1))

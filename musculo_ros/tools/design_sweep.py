@@ -11,11 +11,13 @@ Samples N designs of the geometry fields given by ``--range`` (default
 d1, d2, b1, b2 over :data:`musculo_ros.core.design_space.DEFAULT_RANGES`)
 on top of the case of ``--params-file`` (default: the rig's own values)
 and evaluates each with :mod:`musculo_ros.core.design_space`, in chunks
-of designs, each chunk one Dask task: on an embedded ``LocalCluster``
-(one worker process a core, ``--workers``) or on the cluster of
-``--scheduler``. Each finished chunk becomes one Parquet file of the
-dataset ``--out`` (``part-NNNNN.parquet``, beside the run's inputs in
-``_sweep.json``); ``--resume`` skips the chunks already written. At the
+of designs, each chunk one Dask task (:mod:`musculo_ros.tools.sweep_dask`):
+on an embedded ``LocalCluster`` (one worker process a core,
+``--workers``) or on the cluster of ``--scheduler``. Each finished chunk
+becomes one Parquet file of the dataset ``--out``
+(:mod:`musculo_ros.tools.sweep_dataset`: ``part-NNNNN.parquet``, beside
+the run's inputs in ``_sweep.json``); ``--resume`` skips the chunks
+already written. At the
 end it prints the best K designs by the criterion of
 :func:`musculo_ros.core.design_space.scores`, writes their parameter
 files (``--write-params``) and the figures (``--figures``: the criterion
@@ -33,28 +35,23 @@ import signal
 import sys
 import threading
 import time
-import uuid
 
 from musculo_ros.core.config import config_from_file, config_from_parameters
 from musculo_ros.core.design_map import GEOMETRY_FIELDS
-from musculo_ros.core.design_space import (best_designs, check_some_valid, ColumnKind,
-                                           DEFAULT_RANGES, design_columns, DesignSpace,
-                                           evaluate_chunk, parameters_of, pareto_front,
+from musculo_ros.core.design_space import (best_designs, check_some_valid, DEFAULT_RANGES,
+                                           DesignSpace, parameters_of, pareto_front,
                                            Robustness, sample_designs, Sampling, scores,
                                            SweepSpec)
 from musculo_ros.core.errors import InvalidParameter
 from musculo_ros.tools.arguments import OneLineParser
 from musculo_ros.tools.output_files import check_output_directory, write_atomically
 from musculo_ros.tools.progress import progress_bar
+from musculo_ros.tools.sweep_dask import default_chunk, run_on_dask, start_cluster
+from musculo_ros.tools.sweep_dataset import (check_dataset, chunk_bounds, open_dataset,
+                                             pending_chunks, read_dataset)
 import numpy as np
 import yaml
 
-MANIFEST = '_sweep.json'  # a leading underscore: pyarrow's dataset reader skips it
-# A task should run for seconds: Dask's cost per task (about a millisecond of the
-# scheduler's time and a round trip) is then far below 1 % of it.
-TASK_SECONDS = 4.0
-# Chunks a worker should get at least, so that the last ones balance.
-CHUNKS_PER_WORKER = 4
 # The plain progress line when standard error is no terminal.
 PLAIN_PROGRESS_SECONDS = 10.0
 FIGURE_DPI = 200
@@ -217,142 +214,6 @@ def prepare(args):
     return spec, designs, json.loads(json.dumps(inputs))
 
 
-# --- the dataset ---------------------------------------------------------------------
-
-def schema(space):
-    """Return the pyarrow schema of the results of ``space``."""
-    import pyarrow as pa
-    types = {ColumnKind.INT: pa.int64(), ColumnKind.FLOAT: pa.float64(),
-             ColumnKind.BOOL: pa.bool_(), ColumnKind.TEXT: pa.string(),
-             ColumnKind.INTERVALS: pa.list_(pa.list_(pa.float64()))}
-    return pa.schema([pa.field(c.name, types[c.kind],
-                               metadata={'unit': c.unit, 'description': c.description})
-                      for c in design_columns(space)])
-
-
-def part_path(out, chunk_index):
-    return os.path.join(out, f'part-{chunk_index:05d}.parquet')
-
-
-def write_part(out, space, chunk_index, columns):
-    """Write one finished chunk's columns as one Parquet file, whole or not at all."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    table = pa.table(columns, schema=schema(space))
-    write_atomically(part_path(out, chunk_index),
-                     lambda stream: pq.write_table(table, stream), binary=True)
-
-
-def read_dataset(out):
-    """Return the dataset of ``out`` as a pyarrow Table sorted by design."""
-    import pyarrow.parquet as pq
-    table = pq.read_table(out)
-    return table.sort_by('design')
-
-
-def chunk_bounds(count, size):
-    return [(start, min(start + size, count)) for start in range(0, count, size)]
-
-
-def check_dataset(args, inputs):
-    """
-    Refuse an ``--out`` this run may not write into; return the chunk size of its manifest.
-
-    A new sweep needs a directory without one (None is returned);
-    ``--resume`` needs the same inputs, and goes on in the manifest's chunks.
-    """
-    manifest_path = os.path.join(args.out, MANIFEST)
-    if not os.path.exists(manifest_path):
-        if os.path.isdir(args.out) and any(name.endswith('.parquet')
-                                           for name in os.listdir(args.out)):
-            raise InvalidParameter('--out', f'{args.out} holds Parquet files but no {MANIFEST}')
-        return None
-    if not args.resume:
-        raise InvalidParameter('--out', f'{args.out} holds a sweep already: pass --resume '
-                                        'to go on with it, or choose another directory')
-    try:
-        with open(manifest_path, encoding='utf-8') as stream:
-            manifest = json.load(stream)
-        stored, chunk = manifest['inputs'], int(manifest['chunk'])
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise InvalidParameter('--resume', f'cannot read {manifest_path}: {error}') from None
-    if stored != inputs:
-        changed = sorted(k for k in inputs if stored.get(k) != inputs[k])
-        raise InvalidParameter('--resume', f'the sweep in {args.out} had other inputs '
-                                           f'({", ".join(changed)})')
-    return chunk
-
-
-def open_dataset(args, inputs, count, chunk):
-    """
-    Make ``--out`` ready; return (chunk size, the indices of the chunks still to run).
-
-    Checks it as :func:`check_dataset` does; a new sweep writes its
-    manifest with ``chunk``, a resumed one keeps the manifest's.
-    """
-    stored = check_dataset(args, inputs)
-    os.makedirs(args.out, exist_ok=True)
-    if stored is None:
-        document = json.dumps({'inputs': inputs, 'chunk': chunk}, indent=1)
-        write_atomically(os.path.join(args.out, MANIFEST), lambda stream: stream.write(document))
-    else:
-        chunk = stored
-    bounds = chunk_bounds(count, chunk)
-    return chunk, [k for k in range(len(bounds)) if not os.path.exists(part_path(args.out, k))]
-
-
-def default_chunk(spec, designs, workers):
-    """Designs per task: about TASK_SECONDS of work, measured on one design here."""
-    began = time.perf_counter()
-    evaluate_chunk(spec, [0], designs[:1])
-    took = max(time.perf_counter() - began, 1e-4)
-    by_time = max(1, round(TASK_SECONDS / took))
-    by_balance = max(1, math.ceil(len(designs) / (CHUNKS_PER_WORKER * max(workers, 1))))
-    return min(by_time, by_balance)
-
-
-# --- running -------------------------------------------------------------------------
-
-def run_serial(spec, designs, out, chunk, pending, on_part=None):
-    """Evaluate the chunks ``pending`` one after another here, writing each part."""
-    for k in pending:
-        start, stop = chunk_bounds(len(designs), chunk)[k]
-        write_part(out, spec.space, k, evaluate_chunk(spec, range(start, stop),
-                                                      designs[start:stop]))
-        if on_part is not None:
-            on_part(k, stop - start)
-
-
-def run_on_dask(client, spec, designs, out, chunk, pending, on_part=None):
-    """
-    Evaluate the chunks ``pending`` as Dask tasks on ``client``, writing each part as it ends.
-
-    A task whose worker dies is rescheduled by the scheduler (up to its
-    ``allowed-failures``); the parts come out whatever the order.
-    """
-    from distributed import as_completed
-    bounds = chunk_bounds(len(designs), chunk)
-    spec_future = client.scatter(spec, broadcast=True)
-    run = uuid.uuid4().hex[:8]
-    futures = {}
-    for k in pending:
-        start, stop = bounds[k]
-        future = client.submit(evaluate_chunk, spec_future, list(range(start, stop)),
-                               designs[start:stop], key=f'design-chunk-{run}-{k:05d}',
-                               retries=0)
-        futures[future] = k
-    try:
-        for future in as_completed(list(futures)):
-            k = futures[future]
-            write_part(out, spec.space, k, future.result())
-            future.release()
-            if on_part is not None:
-                on_part(k, bounds[k][1] - bounds[k][0])
-    except BaseException:
-        client.cancel(list(futures), force=True)
-        raise
-
-
 class Progress:
     """A bar on a terminal; elsewhere a plain line every PLAIN_PROGRESS_SECONDS, from a thread."""
 
@@ -397,24 +258,6 @@ def _stop_on_signals():
     return previous
 
 
-def _start_cluster(args):
-    """Return (client, cluster or None) for --scheduler or an embedded LocalCluster."""
-    import logging
-    from distributed import Client, LocalCluster
-    if args.scheduler is not None:
-        return Client(args.scheduler, timeout='20s'), None
-    workers = args.workers or os.cpu_count() or 1
-    # The workers ignore SIGINT (inherited through exec): Ctrl-C on a terminal reaches
-    # the whole process group, and the tool, not each worker, decides what stops.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=':0', silence_logs=logging.ERROR)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    return Client(cluster), cluster
-
-
 def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
@@ -423,16 +266,14 @@ def main(argv=None):
     except InvalidParameter as error:
         print(f'design_sweep: error: {error}', file=sys.stderr)
         return 2
-    if stored_chunk is not None and all(
-            os.path.exists(part_path(args.out, k))
-            for k in range(len(chunk_bounds(len(designs), stored_chunk)))):
+    if stored_chunk is not None and not pending_chunks(args.out, len(designs), stored_chunk):
         # A finished sweep resumed: nothing to run, so no cluster; the report again.
         return report(args, spec, designs, read_dataset(args.out))
     previous = _stop_on_signals()
     client = cluster = None
     try:
         try:
-            client, cluster = _start_cluster(args)
+            client, cluster = start_cluster(args.scheduler, args.workers)
             workers = len(client.scheduler_info()['workers']) or 1
             chunk = stored_chunk or args.chunk or default_chunk(spec, designs, workers)
             chunk, pending = open_dataset(args, inputs, len(designs), chunk)
