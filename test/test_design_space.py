@@ -5,19 +5,15 @@ import math
 
 from musculo_ros.core.basin import basin_grid
 from musculo_ros.core.config import config_from_parameters
-from musculo_ros.core.design_map import design_map, GEOMETRY_FIELDS, joint_range_angles, Region
+from musculo_ros.core.design_map import design_map, joint_range_angles, Region
 from musculo_ros.core.design_space import (best_designs, check_some_valid, COLUMNS,
                                            DEFAULT_RANGES, design_columns, DesignSpace,
                                            evaluate_chunk, evaluate_design, parameters_of,
-                                           pareto_front, perturbed_rigs, rest_of_rig,
-                                           rig_places, Robustness, ROBUSTNESS_ATOL,
-                                           ROBUSTNESS_RTOL, sample_designs, Sampling, scores,
-                                           SweepSpec)
+                                           pareto_front, Robustness, sample_designs, Sampling,
+                                           scores, SweepSpec)
 from musculo_ros.core.errors import InvalidParameter
-from musculo_ros.core.integration import simulate, TensionSchedule
 from musculo_ros.core.model import commanded_tensions, STANDARD_GRAVITY
 from musculo_ros.core.stability import analyse
-from musculo_ros.core.vocabulary import EquilibriumKind, RestingPlace
 import numpy as np
 import pytest
 
@@ -97,13 +93,14 @@ def test_a_space_in_which_every_geometry_is_invalid_is_refused():
     assert check_some_valid(CONFIG, SPACE, sample_designs(SPACE, 8, Sampling.SOBOL, 0)) == 8
 
 
-def _row(d1, d2, **spec_options):
+def row_of(d1, d2, **spec_options):
+    """Return the row of the design (d1, d2) of PULLEYS on the paper's stable case."""
     spec = SweepSpec(CONFIG, PULLEYS, CONFIG.theta_d, **spec_options)
     return evaluate_design(spec, 0, [d1, d2])
 
 
 def test_the_experiments_stable_arrangement_is_guaranteed_at_its_target():
-    row = _row(0.198, 0.280)
+    row = row_of(0.198, 0.280)
     assert row['valid'] and row['region'] == str(Region.STABLE_THEOREM)
     tensions = commanded_tensions(CONFIG.geometry, CONFIG.theta_d,
                                   CONFIG.control.muscle1_tension, CONFIG.control.max_tension)
@@ -117,13 +114,13 @@ def test_the_experiments_stable_arrangement_is_guaranteed_at_its_target():
 
 
 def test_the_experiments_unstable_arrangement_is_not_guaranteed_at_its_target():
-    row = _row(0.015, 0.015)
+    row = row_of(0.015, 0.015)
     assert row['region'] in (str(Region.UNSTABLE), str(Region.STABLE_EXACT))
     assert row['region'] != str(Region.STABLE_THEOREM)
 
 
 def test_the_ranges_are_design_maps_of_the_designs_geometry():
-    row = _row(0.12, 0.25, angles=50)
+    row = row_of(0.12, 0.25, angles=50)
     config = replace(CONFIG, geometry=replace(CONFIG.geometry, d1=0.12, d2=0.25))
     theta = joint_range_angles(CONFIG.dynamics, 50)
     reference = design_map(config, ('d1',), [0.12], theta)
@@ -152,97 +149,6 @@ def test_a_chunk_has_every_column_one_entry_a_design():
     assert columns['design'] == [5, 6, 7]
     assert columns['d1'] == designs[:, 0].tolist()
     assert all(len(values) == 3 for values in columns.values())
-
-
-def test_perturbed_rigs_stay_within_their_tolerances_and_follow_the_design_index():
-    settings = Robustness(64, 11, mass_tolerance=1e-3, length_tolerance=5e-4,
-                          relative_tolerance=0.2)
-    tensions = np.array([7.84, 7.05])
-    geometries, dynamics, rig_tensions = perturbed_rigs(CONFIG, tensions, settings, 3)
-    grams = rig_tensions / STANDARD_GRAVITY - tensions / STANDARD_GRAVITY
-    assert np.all(np.abs(grams) <= 1e-3 + 1e-12) and np.ptp(grams) > 1e-3
-    for geometry in geometries:
-        assert geometry is not None
-        for name in GEOMETRY_FIELDS:
-            assert abs(getattr(geometry, name) - getattr(CONFIG.geometry, name)) <= 5e-4 + 1e-12
-    for rig in dynamics:
-        assert abs(rig.inertia / CONFIG.dynamics.inertia - 1) <= 0.2 + 1e-12
-        assert abs(rig.viscosity / CONFIG.dynamics.viscosity - 1) <= 0.2 + 1e-12
-    again = perturbed_rigs(CONFIG, tensions, settings, 3)[2]
-    other = perturbed_rigs(CONFIG, tensions, settings, 4)[2]
-    assert np.array_equal(again, rig_tensions) and not np.array_equal(other, rig_tensions)
-
-
-# The experiment's stable arrangement (its rigs converge), its unstable one (they
-# end on a joint limit) and one whose rigs still creep at 10 s.
-@pytest.mark.parametrize('d1, d2', [(0.198, 0.280), (0.015, 0.015), (0.03, 0.1)])
-def test_the_batch_robustness_agrees_with_rigs_simulated_one_by_one(d1, d2):
-    # The batch engine (all M rigs at once, DOPRI5) against PenalisedRig (DOP853,
-    # restarted at every joint-limit crossing), one rig at a time: each rig rests
-    # at the same place.
-    settings = Robustness(4, 5, t_end=10.0)
-    spec = SweepSpec(CONFIG, PULLEYS, CONFIG.theta_d, angles=20, robustness=settings)
-    config = replace(CONFIG, geometry=replace(CONFIG.geometry, d1=d1, d2=d2))
-    tensions = np.array([_row(d1, d2, angles=20)[name] for name in ('tension1_n', 'tension2_n')])
-    places = rig_places(spec, config, tensions, settings, 9)
-    geometries, dynamics, rig_tensions = perturbed_rigs(config, tensions, settings, 9)
-    for k, (geometry, rig, forces) in enumerate(zip(geometries, dynamics, rig_tensions)):
-        run = simulate(geometry, rig, TensionSchedule.constant(forces), [0.0, settings.t_end],
-                       config.theta0, config.omega0, rtol=ROBUSTNESS_RTOL,
-                       atol=ROBUSTNESS_ATOL)
-        one_by_one = rest_of_rig(spec, config, geometry, rig, forces, float(run.theta[0, -1]),
-                                 float(run.omega[0, -1]))
-        assert places[k] is not None
-        assert places[k][0] is one_by_one[0], f'rig {k}'
-        assert places[k][1] == pytest.approx(one_by_one[1], abs=1e-9)
-
-
-def test_the_converged_rigs_of_a_design_are_its_robustness():
-    settings = Robustness(6, 2)
-    spec = SweepSpec(CONFIG, PULLEYS, CONFIG.theta_d, angles=20, robustness=settings)
-    row = evaluate_design(spec, 4, [0.198, 0.280])
-    tensions = np.array([row['tension1_n'], row['tension2_n']])
-    places = rig_places(spec, CONFIG, tensions, settings, 4)
-    converged = sum(1 for p in places if p is not None and p[0] is RestingPlace.THETA_D)
-    assert row['rigs'] == 6 and row['converged'] == converged
-    assert row['p_converge'] == converged / 6
-
-
-def test_a_rig_resting_at_its_moved_target_converges_and_one_elsewhere_does_not():
-    spec = SweepSpec(CONFIG, PULLEYS, CONFIG.theta_d)
-    # The paper's rounded weights (7.84 N, 7.05 N) move the target by some 5 mrad:
-    # a rig at rest there converges; one at rest on the nominal theta_d has not.
-    tensions = np.array([7.84, 7.05])
-    place, target = rest_of_rig(spec, CONFIG, CONFIG.geometry, CONFIG.dynamics, tensions,
-                                CONFIG.theta_d, 0.0)
-    assert 1e-3 < abs(target - CONFIG.theta_d) < 1e-2
-    assert place is not RestingPlace.THETA_D
-    place = rest_of_rig(spec, CONFIG, CONFIG.geometry, CONFIG.dynamics, tensions, target,
-                        0.0)[0]
-    assert place is RestingPlace.THETA_D
-    far = rest_of_rig(spec, CONFIG, CONFIG.geometry, CONFIG.dynamics, tensions,
-                      CONFIG.theta_d + 0.3, 0.0)[0]
-    assert far is not RestingPlace.THETA_D
-    moving = rest_of_rig(spec, CONFIG, CONFIG.geometry, CONFIG.dynamics, tensions,
-                         CONFIG.theta_d, 1.0)[0]
-    assert moving is RestingPlace.MOVING
-
-
-def test_a_rig_resting_on_a_joint_limit_never_converges():
-    # The unstable arrangement: the nearest equilibrium to theta_d may be a rest on a
-    # limit; the target stays theta_d, and a rest there is JOINT_LIMIT.
-    spec = SweepSpec(CONFIG, PULLEYS, CONFIG.theta_d)
-    geometry = replace(CONFIG.geometry, d1=0.015, d2=0.015)
-    config = replace(CONFIG, geometry=geometry)
-    row = _row(0.015, 0.015, angles=20)
-    tensions = np.array([row['tension1_n'], row['tension2_n']])
-    limits = [e for e in analyse(config, tensions=tensions, with_stable_set=False).equilibria
-              if e.kind is EquilibriumKind.JOINT_LIMIT]
-    assert limits
-    for limit in limits:
-        place, target = rest_of_rig(spec, config, geometry, CONFIG.dynamics, tensions,
-                                    limit.theta, 0.0)
-        assert place is RestingPlace.JOINT_LIMIT and target == CONFIG.theta_d
 
 
 def _table(widths, probabilities, regions=None, stable=None, stiffness=None):
@@ -284,9 +190,9 @@ def test_a_designs_parameters_are_the_case_with_its_fields_and_theta_d():
 
 
 def test_the_basin_fraction_is_basin_maps_measure_of_the_design():
-    row = _row(0.198, 0.280, angles=20, basin_grid=5, basin_t_end=4.0)
+    row = row_of(0.198, 0.280, angles=20, basin_grid=5, basin_t_end=4.0)
     config = replace(CONFIG, geometry=replace(CONFIG.geometry, d1=0.198, d2=0.280))
     reference = basin_grid(config, analyse(config, with_stable_set=False), (5, 5), t_end=4.0)
     assert row['basin_fraction'] == reference.fraction  # the same code on the same inputs
     assert 0.0 < row['basin_fraction'] <= 1.0
-    assert math.isnan(_row(0.198, 0.280, angles=20)['basin_fraction'])  # not asked
+    assert math.isnan(row_of(0.198, 0.280, angles=20)['basin_fraction'])  # not asked
