@@ -52,3 +52,13 @@ def test_a_worker_killed_mid_sweep_is_replaced_and_the_results_are_complete(
     # The nanny started a new worker process in place of the killed one.
     assert wait_until(lambda: len(client.scheduler_info()['workers']) == 2, timeout=WAIT)
     assert killed[0] not in client.run(os.getpid).values()
+
+
+def test_the_default_chunk_leaves_every_worker_at_least_chunks_per_worker_chunks(tmp_path):
+    # Whatever the timed design took (a time only makes chunks smaller), and with a
+    # count of designs no multiple of the chunks asked for.
+    _, spec, designs = prepared(tmp_path, '--designs', '50')
+    for workers in (1, 2, 3, 8):
+        chunk = sweep_dask.default_chunk(spec, designs, workers)
+        chunks = len(sweep_dataset.chunk_bounds(len(designs), chunk))
+        assert chunks >= min(len(designs), sweep_dask.CHUNKS_PER_WORKER * workers), workers

@@ -8,7 +8,6 @@ order. :func:`run_serial` runs the same steps one chunk after another in
 this process: the reference a Dask run must equal.
 """
 
-import math
 import os
 import signal
 import time
@@ -20,17 +19,25 @@ from musculo_ros.tools.sweep_dataset import chunk_bounds, write_part
 # A task should run for seconds: Dask's cost per task (about a millisecond of the
 # scheduler's time and a round trip) is then far below 1 % of it.
 TASK_SECONDS = 4.0
-# Chunks a worker should get at least, so that the last ones balance.
-CHUNKS_PER_WORKER = 4
+# Chunks a worker gets at least, so that the last ones balance: when the last task
+# ends, the other workers have been idle for about half a task each, (W - 1) / (2 C W)
+# of W x wall for C chunks a worker. With 4, 6 % on 2 workers (bench_design_sweep
+# measured 5.7 %); with 8, 3 %, and tasks still of seconds (3 designs, 3 s, there).
+CHUNKS_PER_WORKER = 8
 
 
 def default_chunk(spec, designs, workers):
-    """Designs per task: about TASK_SECONDS of work, measured on one design here."""
+    """
+    Designs per task: about TASK_SECONDS of work, measured on one design here.
+
+    At most as many as leave every worker CHUNKS_PER_WORKER chunks (or
+    one design a chunk, in a sweep of fewer designs than that).
+    """
     began = time.perf_counter()
     evaluate_chunk(spec, [0], designs[:1])
     took = max(time.perf_counter() - began, 1e-4)
     by_time = max(1, round(TASK_SECONDS / took))
-    by_balance = max(1, math.ceil(len(designs) / (CHUNKS_PER_WORKER * max(workers, 1))))
+    by_balance = max(1, len(designs) // (CHUNKS_PER_WORKER * max(workers, 1)))
     return min(by_time, by_balance)
 
 
