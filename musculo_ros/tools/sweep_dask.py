@@ -19,11 +19,13 @@ from musculo_ros.tools.sweep_dataset import chunk_bounds, write_part
 # A task should run for seconds: Dask's cost per task (about a millisecond of the
 # scheduler's time and a round trip) is then far below 1 % of it.
 TASK_SECONDS = 4.0
-# Chunks a worker gets at least, so that the last ones balance: when the last task
-# ends, the other workers have been idle for about half a task each, (W - 1) / (2 C W)
-# of W x wall for C chunks a worker. With 4, 6 % on 2 workers (bench_design_sweep
-# measured 5.7 %); with 8, 3 %, and tasks still of seconds (3 designs, 3 s, there).
-CHUNKS_PER_WORKER = 8
+# Chunks a worker gets at least, so that the last ones balance. When the last task
+# ends, the other W - 1 workers have been idle for up to a task each: up to
+# (W - 1) / (C W) of W x wall for C chunks a worker of equal cost, half that on
+# average. With 4 that is up to 12 % on 2 workers (bench_design_sweep measured 5.7 %);
+# with 12 up to 4 %, under the 5 % the bench aims at, and its tasks are still seconds
+# (2 designs, about 2 s).
+CHUNKS_PER_WORKER = 12
 
 
 def default_chunk(spec, designs, workers):
