@@ -27,6 +27,28 @@ def pytest_configure(config):
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 
 
+@pytest.fixture(autouse=True)
+def no_node_left_running(monkeypatch):
+    """
+    Stop every node process a test started and left running (a test that failed).
+
+    A node left behind goes on talking in the run's domain and would be heard by
+    the tests after it. Processes a module's fixture starts are that fixture's.
+    """
+    from musculo_ros.tools import closed_loop
+    started = []
+    start = closed_loop.NodeProcess.__init__
+
+    def tracked(node, *args, **kwargs):
+        start(node, *args, **kwargs)
+        started.append(node)
+    monkeypatch.setattr(closed_loop.NodeProcess, '__init__', tracked)
+    yield
+    for node in started:
+        if node.process.poll() is None:
+            node.stop()
+
+
 @pytest.fixture(scope='session')
 def config_dir():
     return REPO / 'config'
