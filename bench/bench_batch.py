@@ -64,6 +64,8 @@ OMEGA_ACCURACY = 1e-4  # rad/s, likewise
 TIMES = (0.1, 0.3, 1.0, 3.0, T_END)
 RTOLS = (1e-6, 1e-7, 1e-8, 1e-9)
 BATCH_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
+# Fresh processes timed for the first call, with an empty cache and with the cache.
+FIRST_CALLS = 3
 
 
 def _case():
@@ -138,6 +140,11 @@ def _first_call_in_fresh_process(rtol, grid, cache_dir=None):
     return float(wall), float(cpu)
 
 
+def _median_call(calls):
+    """Return the (wall, CPU) seconds of the call whose wall time is the median (odd count)."""
+    return sorted(calls)[len(calls) // 2]
+
+
 def _grid(grid, dynamics):
     theta, omega = np.meshgrid(np.linspace(dynamics.theta_min, dynamics.theta_max, grid),
                                np.linspace(-OMEGA_MAX, OMEGA_MAX, grid))
@@ -195,11 +202,15 @@ def main(argv=None):
             break
     along_errors = {engine: _along_errors(config, tensions, theta[sample], omega[sample],
                                           along, batch_rtol, engine) for engine in Engine}
-    with tempfile.TemporaryDirectory() as empty_cache:
-        first_call_cold, first_call_cold_cpu = _first_call_in_fresh_process(
-            batch_rtol, args.grid, empty_cache)
-    first_call_cached, first_call_cached_cpu = _first_call_in_fresh_process(batch_rtol,
-                                                                            args.grid)
+    # A fresh process's first call varies by some tenths of a second from one to the
+    # next (2.2 to 2.9 s on a quiet machine): the median of FIRST_CALLS, each listed.
+    cold_calls, cached_calls = [], []
+    for _ in range(FIRST_CALLS):
+        with tempfile.TemporaryDirectory() as empty_cache:
+            cold_calls.append(_first_call_in_fresh_process(batch_rtol, args.grid, empty_cache))
+        cached_calls.append(_first_call_in_fresh_process(batch_rtol, args.grid))
+    first_call_cold, first_call_cold_cpu = _median_call(cold_calls)
+    first_call_cached, first_call_cached_cpu = _median_call(cached_calls)
     timings, cpu_seconds, ends = {}, {}, {}
     for engine in (Engine.COMPILED, Engine.NUMPY):
         timings[engine] = []
@@ -258,6 +269,8 @@ def main(argv=None):
         'compiled_first_call_cpu_seconds': first_call_cold_cpu,
         'compiled_first_call_cached_seconds': first_call_cached,
         'compiled_first_call_cached_cpu_seconds': first_call_cached_cpu,
+        'compiled_first_calls_seconds': [wall for wall, _ in cold_calls],
+        'compiled_first_calls_cached_seconds': [wall for wall, _ in cached_calls],
         'compiled_evaluations_median': float(np.median(compiled.evaluations)),
         'compiled_evaluations_total': int(compiled.evaluations.sum()),
         'compiled_evaluation_cpu_ns': evaluation_seconds * 1e9,

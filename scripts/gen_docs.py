@@ -320,7 +320,11 @@ def _batch_prose(section):
         + ('the goal: at most 1.2 s, and 3 s for the first call' if current else
            'the goal was under 10 s')
         + (f'; {number(section["compiled_first_call_seconds"], 2)} s when the compilation is '
-           'counted, in a process that has not compiled it yet' if compiled else '')
+           'counted, in a process that has not compiled it yet'
+           + (', the median of '
+              + ', '.join(number(wall, 2) for wall in section['compiled_first_calls_seconds'])
+              + ' s in fresh processes' if 'compiled_first_calls_seconds' in section else '')
+           if compiled else '')
         + f'), {number(best_scipy[1]["grid_seconds_scaled"] / seconds)} times a loop over '
         f"scipy's best ({best_scipy[0]}), at equal accuracy; {number(cpu, 2)} CPU s. From "
         f'{config_batch_threshold()} trajectories on, `integrate_many` runs a compiled engine '
