@@ -60,8 +60,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # Queue depth of every subscription: a stalled recorder keeps up to this many
-# (the middleware's threads go on receiving). 10 s of a 1 kHz rig: at 1000, a
-# recorder descheduled for 1.4 s beside a CPU hog lost 0.4 s of joint states.
+# (the middleware's threads go on receiving). 10 s of a 1 kHz rig, ten times the
+# publishers' depth, so that the recorder's own queue is never the first to fill;
+# a publisher's history still drops what a starved recorder has not acknowledged.
 RECORD_DEPTH = 10000
 # On a stop: keep taking messages until none came for QUIET_TIME, at most
 # DRAIN_TIME, so that the drain, the close and the teardown fit in the

@@ -9,9 +9,10 @@ Subscribes to ``/joint_states``, ``/tension_setpoints``, ``/theta_d`` and
 the muscles as line strips through their routing points, wider with more
 tension, the routing points as spheres, the base, the virtual links, the
 link, a translucent ghost at theta_d and a text with theta, theta_d and
-the monitor's state. At most ``view_rate`` updates a second of the node's
-clock whatever the joint-state rate; the first one begins with
-``DELETEALL``. No joint state for ``stale_timeout`` (wall clock): all grey,
+the monitor's state. It draws only at the ticks of a steady timer at
+``view_rate``, when something changed: at most ``view_rate`` updates a
+second of the wall whatever the input rates and the node's clock; the
+first one begins with ``DELETEALL``. No joint state for ``stale_timeout`` (wall clock): all grey,
 and the text says stale. Malformed messages are dropped with one
 throttled warning naming the field, as every node of the package does.
 Joint states are not taken one callback each: the view draws only the
