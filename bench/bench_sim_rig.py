@@ -2,7 +2,7 @@
 Time ``sim_rig`` over DDS: publish rate, period jitter, clock accuracy, latency.
 
     python bench/bench_sim_rig.py [--duration 30] [--rate 1000] [--wake-rates 1000 100]
-                                  [--setpoints 50] [--results FILE]
+                                  [--setpoints 50] [--no-floor] [--results FILE]
 
 Run inside the install tree. Starts the installed ``sim_rig`` as its own
 process (``real_time_factor`` 1, stamps on the wall clock), once for each
@@ -19,6 +19,14 @@ from a setpoint's publish to the first joint state that reflects it is
 split at that joint state's DDS write in sim_rig (its source timestamp):
 what sim_rig takes to answer, and what the way back to this process adds.
 
+The floor (unless ``--no-floor``): the same setpoints, timed the same way,
+against a bare echo in place of sim_rig: a node of its own process on
+rclpy's EventsExecutor (as sim_rig's) with sim_rig's QoS, that answers each
+setpoint at once with one joint state reflecting it. That round trip
+(rclpy and DDS both ways, and this process's executor) is what any answer
+costs here; sim_rig's latency over it is the wait for the sample grid and
+the samples owed before the answer.
+
 The figures are also written, with the machine and the date, to section
 ``sim_rig`` of the results file (``bench/results.json``, see
 ``bench/results.py``).
@@ -27,6 +35,8 @@ The figures are also written, with the machine and the date, to section
 import argparse
 import os
 import random
+import signal
+import subprocess
 import sys
 import time
 
@@ -56,6 +66,9 @@ SETPOINT_TIMEOUT = 2.0  # s to wait for a setpoint to show before calling it mis
 EFFORT_TOLERANCE = 1e-12  # N m
 DISCOVERY_TIMEOUT = 30.0  # s
 DISCOVERY_MESSAGES = 10
+# s the floor's two processes idle once matched, before its first setpoint: long
+# enough for discovery's last exchanges (the first setpoint took 100 ms without it).
+FLOOR_SETTLE = 2.0
 
 # Columns of Recorder.records.
 MONO, WALL, STAMP, SOURCE, RECEIVED, SEQUENCE, POSITION, EFFORT = range(8)
@@ -73,7 +86,8 @@ class Recorder(Node):
         super().__init__('bench_sim_rig')
         self.records = []
         # Deep enough that a slow spin here never drops a sample before the callback.
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, 1000)
+        self.joint_states = self.create_subscription(JointState, 'joint_states',
+                                                     self._on_joint_state, 1000)
         self.setpoints = self.create_publisher(Float64MultiArray, 'tension_setpoints', 10)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -331,6 +345,104 @@ def print_latency(results, callback, middleware, written, naive, unexplained):
         print(f'  {name:<44}{p50:8.3f}{p99:8.3f}{top:8.3f}')
 
 
+# The bare echo: each setpoint answered at once, in its callback, by one joint state
+# at angle 0 whose effort is the torque of the setpoint's tensions there (given
+# by the bench, so that the echo computes nothing).
+ECHO = """
+import signal, sys
+import rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
+from musculo_ros.nodes import topics
+torques = {}
+for item in sys.argv[1:]:
+    first, second, torque = (float(value) for value in item.split(','))
+    torques[(first, second)] = torque
+stop = []
+signal.signal(signal.SIGINT, lambda number, frame: stop.append(number))
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node('bench_sim_rig_echo', start_parameter_services=False)
+publisher = topics.publisher(node, topics.JOINT_STATES)
+refill = topics.JointStateRefill('joint1')
+clock = node.get_clock()
+def answer(message):
+    now = clock.now().nanoseconds * 1e-9
+    publisher.publish(refill.fill(now, 0.0, 0.0, torques[tuple(message.data)]))
+topics.subscription(node, topics.TENSION_SETPOINTS, answer)
+executor = EventsExecutor()
+executor.add_node(node)
+while not stop:
+    executor.spin_once(timeout_sec=0.1)
+executor.shutdown()
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+class EchoProcess:
+    """The bare echo as its own process, with what ``Recorder.spin_until`` asks of one."""
+
+    name = 'the bare echo'
+
+    def __init__(self, geometry):
+        arguments = [f'{first!r},{second!r},{torque(geometry, 0.0, (first, second))!r}'
+                     for first, second in SETPOINTS]
+        self.process = subprocess.Popen([sys.executable, '-c', ECHO, *arguments],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                        text=True)
+
+    def output(self):
+        """Return what the echo printed to stderr (once it has exited)."""
+        return self.process.stderr.read() if self.process.poll() is not None else ''
+
+    def stop(self):
+        """Stop the echo with SIGINT; return its exit status."""
+        self.process.send_signal(signal.SIGINT)
+        try:
+            return self.process.wait(10.0)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            return self.process.wait()
+
+
+def run_floor(setpoints=SETPOINT_COUNT):
+    """Time the setpoints against the bare echo; return the latency figures."""
+    geometry = config_from_parameters({}).geometry
+    echo = EchoProcess(geometry)
+    recorder = None
+    try:
+        rclpy.init()
+        recorder = Recorder()
+        # Both ways matched before the first setpoint: discovery loses what comes before.
+        recorder.spin_until(lambda: recorder.setpoints.get_subscription_count() > 0
+                            and recorder.joint_states.get_publisher_count() > 0,
+                            DISCOVERY_TIMEOUT, echo)
+        settled = time.monotonic() + FLOOR_SETTLE
+        recorder.spin_until(lambda: time.monotonic() >= settled, FLOOR_SETTLE + 1.0, echo)
+        ours = {os.getpid(), echo.process.pid}
+        cpu_start, phase_start = cpu_seconds(echo.process.pid), time.monotonic()
+        bench_start, snapshot = time.process_time(), process_cpu_seconds()
+        results = measure_latency(recorder, echo, geometry, setpoints)
+        phase = time.monotonic() - phase_start
+        cpu = ((cpu_seconds(echo.process.pid) - cpu_start) / phase,
+               (time.process_time() - bench_start) / phase,
+               other_cpu_seconds(snapshot, process_cpu_seconds(), ours) / phase)
+        figures = latency_figures(recorder.records, results, geometry)
+    finally:
+        if recorder is not None:
+            recorder.shutdown()
+        rclpy.try_shutdown()
+        status = echo.stop()
+    print("floor: a bare echo on rclpy's EventsExecutor answering each setpoint at once")
+    print_latency(results, *figures)
+    section = latency_section(results, *figures)
+    section.update({'cpu_echo_percent_of_core': 100 * cpu[0],
+                    'cpu_bench_percent_of_core': 100 * cpu[1],
+                    'cpu_others_percent_of_core': 100 * cpu[2],
+                    'echo_exit_status': status})
+    return section
+
+
 def run_once(rate, wake_rate, duration, setpoints=SETPOINT_COUNT):
     """
     Start sim_rig at ``rate`` Hz waking ``wake_rate`` times a second; return its figures.
@@ -411,6 +523,8 @@ def main(argv=None):
                         help=f'setpoints of the latency phase, {SETPOINT_SPACING * 1e3:g} to '
                              f'{(SETPOINT_SPACING + SETPOINT_PHASE) * 1e3:g} ms apart (default '
                              f'{SETPOINT_COUNT})')
+    parser.add_argument('--no-floor', dest='floor', action='store_false',
+                        help='skip the floor: the same setpoints against a bare echo')
     parser.add_argument('--results', default=DEFAULT_PATH,
                         help='results file to update (default bench/results.json)')
     args = parser.parse_args(argv)
@@ -420,13 +534,21 @@ def main(argv=None):
                'settings': {'duration_s': args.duration, 'rate_hz': args.rate,
                             'wake_rates_hz': args.wake_rates, 'setpoints': args.setpoints,
                             'real_time_factor': 1.0, 'stamps': 'wall clock',
-                            'subscribers': 1, 'transport': 'loopback DDS, another process'},
+                            'subscribers': 1, 'transport': 'loopback DDS, another process',
+                            'bench_executor': 'SingleThreadedExecutor',
+                            'floor_executor': 'EventsExecutor'},
                'runs': {}}
     print(f'machine: {machine()}')
     for wake_rate in args.wake_rates:
         try:
             section['runs'][f'{wake_rate:g}'] = run_once(args.rate, wake_rate, args.duration,
                                                          args.setpoints)
+        except (RuntimeError, TimeoutError) as error:
+            print(f'bench_sim_rig: error: {error}', file=sys.stderr)
+            return 1
+    if args.floor:
+        try:
+            section['floor'] = run_floor(args.setpoints)
         except (RuntimeError, TimeoutError) as error:
             print(f'bench_sim_rig: error: {error}', file=sys.stderr)
             return 1

@@ -191,7 +191,55 @@ def _sim_rig_prose(section):
         '`clock_rate` above that.\n\n'
         'A joint state "reflects" a setpoint when its effort equals the new tensions\' torque '
         'at its angle (the effort changes every sample while the link moves, so comparing '
-        'with the previous sample would not do).')
+        'with the previous sample would not do).'
+        + _sim_rig_goal(section, default))
+
+
+# Issue #19's goal 2 for sim_rig at its defaults (1 kHz, the default wake_rate): the
+# p99 from a setpoint's publish to the first joint state reflecting it, and the CPU at
+# rest and while moving.
+SIM_RIG_GOALS = {'latency_p99_ms': 2.0, 'cpu_percent_of_core': 15.0}
+
+
+def _sim_rig_goal(section, default):
+    latency = default['latency']
+    answer = latency['publish_to_callback']
+    written = latency['publish_to_dds_write']
+    rest, moving = (default[phase]['cpu_sim_rig_percent_of_core']
+                    for phase in ('steady', 'moving'))
+    cpu_goal = SIM_RIG_GOALS['cpu_percent_of_core']
+    text = (f"\n\nIssue #19's goal 2, at the defaults: from a setpoint's publish to the first "
+            f'joint state reflecting it, a p99 of at most {SIM_RIG_GOALS["latency_p99_ms"]:g} ms: '
+            f'{number(answer["p99_ms"])} ms '
+            + _goal(answer['p99_ms'] <= SIM_RIG_GOALS['latency_p99_ms'])
+            + f'; sim_rig on at most {cpu_goal:g} % of one core at rest and while moving: '
+            f'{rest:.1f} % and {moving:.1f} % ' + _goal(max(rest, moving) <= cpu_goal) + '. '
+            f'Split at its DDS write, sim_rig answers in p50 {number(written["p50_ms"])} ms, '
+            f'p99 {number(written["p99_ms"])} ms (the setpoint\'s way there, and the wait for the '
+            'sample that shows it: up to one sample period, since the stamps stay on the grid); '
+            'the rest is the way back and this bench taking first the samples owed since the '
+            f'last wake-up (up to {default["samples_per_wake_up"]}), a callback each on rclpy\'s '
+            'SingleThreadedExecutor.')
+    floor = section.get('floor')
+    if floor is None:
+        return text
+    round_trip = floor['publish_to_callback']
+    one_way = floor['publish_to_dds_write']
+    period_ms = 1e3 / section['settings']['rate_hz']
+    text += (f" The floor, the same setpoints against a bare echo on rclpy's EventsExecutor (as "
+             "sim_rig's) that answers each at once with one joint state: p50 "
+             f'{number(round_trip["p50_ms"])} ms, p99 {number(round_trip["p99_ms"])} ms (its '
+             f'write p50 {number(one_way["p50_ms"])} ms after the publish): rclpy and DDS both '
+             'ways on this machine, before any wait for the grid.')
+    goal_ms = SIM_RIG_GOALS['latency_p99_ms']
+    if round_trip['p99_ms'] > goal_ms:
+        text += (f' The floor alone is above the goal: the bare echo, which waits for nothing, '
+                 f'already takes longer, so a p99 of {goal_ms:g} ms is out of reach of rclpy '
+                 'on this machine.')
+    else:
+        text += (f' That leaves {number(goal_ms - round_trip["p99_ms"])} ms at p99 for the '
+                 f'wait for the grid, which is up to {period_ms:g} ms.')
+    return text
 
 
 def _load_prose(section):

@@ -66,6 +66,46 @@ def test_a_changed_result_changes_the_performance_page(tmp_path):
     assert 'after 123 ms (p50;' in page
 
 
+def _sim_rig_section(path, p99_ms, rest, moving, floor_p99_ms=None):
+    """Return the sim_rig section of the page made from the file with these figures."""
+    figures = json.loads(gen_docs.RESULTS.read_text())
+    section = figures['sim_rig']
+    default = section['runs']['100']
+    default['latency']['publish_to_callback']['p99_ms'] = p99_ms
+    default['steady']['cpu_sim_rig_percent_of_core'] = rest
+    default['moving']['cpu_sim_rig_percent_of_core'] = moving
+    section.pop('floor', None)
+    if floor_p99_ms is not None:
+        spread = {'p50_ms': 1.25, 'p99_ms': floor_p99_ms, 'max_ms': 4.0}
+        section['floor'] = {'publish_to_callback': spread,
+                            'publish_to_dds_write': dict(spread, p50_ms=0.75)}
+    path.write_text(json.dumps(figures))
+    page = gen_docs.performance_page(path)
+    return page.split(f"## {gen_docs.PERFORMANCE_TITLES['sim_rig']}\n")[1].split('\n## ')[0]
+
+
+def test_the_sim_rig_goals_met_are_said_with_the_figures(tmp_path):
+    text = _sim_rig_section(tmp_path / 'results.json', 1.875, 14.25, 14.75, floor_p99_ms=0.625)
+    assert 'a p99 of at most 2 ms: 1.88 ms (goal met)' in text
+    assert 'at rest and while moving: 14.2 % and 14.8 % (goal met)' in text
+    assert 'p50 1.25 ms, p99 0.625 ms (its write p50 0.750 ms after the publish)' in text
+    assert 'That leaves 1.38 ms at p99 for the wait for the grid, which is up to 1 ms.' in text
+
+
+def test_the_sim_rig_goals_missed_say_so_and_a_floor_above_the_goal_says_it_is_out_of_reach(
+        tmp_path):
+    text = _sim_rig_section(tmp_path / 'results.json', 9.5, 14.0, 17.0, floor_p99_ms=2.5)
+    assert 'a p99 of at most 2 ms: 9.50 ms (goal missed)' in text
+    assert 'at rest and while moving: 14.0 % and 17.0 % (goal missed)' in text
+    assert 'a p99 of 2 ms is out of reach of rclpy on this machine' in text
+
+
+def test_the_sim_rig_section_without_a_floor_still_gives_the_goal(tmp_path):
+    text = _sim_rig_section(tmp_path / 'results.json', 9.5, 14.0, 14.0)
+    assert '(goal missed); sim_rig on at most 15 %' in text
+    assert 'bare echo' not in text
+
+
 def test_the_live_views_floor_is_on_the_performance_page(tmp_path):
     figures = json.loads(gen_docs.RESULTS.read_text())
     view = figures['rig_view']
