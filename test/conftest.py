@@ -27,19 +27,39 @@ def pytest_configure(config):
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 
 
+# The marker of tests that start the package's node processes (registered in
+# pytest.ini): `make test` runs them in a phase of their own, in one process,
+# after the rest ran on two pytest-xdist workers. Several node processes talking
+# DDS are what a second worker beside them made fail under load.
+NODE_PROCESSES = 'node_processes'
+
+
+def unmarked_node_process(nodeid):
+    """Return the failure of a test that starts a NodeProcess without the marker."""
+    return (f'{nodeid} starts a NodeProcess but is not marked {NODE_PROCESSES}: '
+            f'mark it (pytest.mark.{NODE_PROCESSES}, or pytestmark for its module) '
+            'so that make test runs it in the node-process phase, in one process')
+
+
 @pytest.fixture(autouse=True)
-def no_node_left_running(monkeypatch):
+def no_node_left_running(request, monkeypatch):
     """
-    Stop every node process a test started and left running (a test that failed).
+    Fail a test that starts a node process unmarked; stop every node it left running.
 
     A node left behind goes on talking in the run's domain and would be heard by
-    the tests after it. Processes a module's fixture starts are that fixture's.
+    the tests after it. Processes a module's fixture starts are that fixture's
+    (set up before this fixture, so neither tracked nor checked here: none does).
+    Only NodeProcess is checked: a test that starts a node executable itself
+    (subprocess.Popen) must carry the marker without this check's help.
     """
     from musculo_ros.tools import closed_loop
     started = []
     start = closed_loop.NodeProcess.__init__
+    marked = request.node.get_closest_marker(NODE_PROCESSES) is not None
 
     def tracked(node, *args, **kwargs):
+        if not marked:  # before the process starts: an unmarked test starts none
+            pytest.fail(unmarked_node_process(request.node.nodeid), pytrace=False)
         start(node, *args, **kwargs)
         started.append(node)
     monkeypatch.setattr(closed_loop.NodeProcess, '__init__', tracked)

@@ -26,6 +26,9 @@ import rclpy
 from sensor_msgs.msg import JointState
 from test_dynamics import step_reference
 
+# Every test here but the observer's own starts the nodes as processes over DDS.
+pytestmark = pytest.mark.node_processes
+
 # Wall-clock deadlines (s): generous, since a loaded CI machine is slow.
 DISCOVERY = 20.0
 RUN = 60.0

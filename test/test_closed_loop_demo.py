@@ -59,6 +59,7 @@ def test_a_wrongly_typed_value_in_a_case_file_is_named(tmp_path, config_dir):
     assert "theta_d: must be a floating-point number in rad, got 'fifteen degrees'" in err
 
 
+@pytest.mark.node_processes
 def test_one_case_runs_and_prints_its_own_run(config_dir, tmp_path):
     env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
     result = demo(str(config_dir / 'paper_rig_stable.yaml'), env=env)
@@ -85,6 +86,7 @@ def recorded_demo(tmp_path_factory):
     return result.returncode, out + err, bags
 
 
+@pytest.mark.node_processes
 def test_a_recorded_case_ends_with_the_analysis_of_its_bag(recorded_demo):
     returncode, out, bags = recorded_demo
     assert returncode == 0, out
@@ -103,6 +105,7 @@ def test_a_recorded_case_ends_with_the_analysis_of_its_bag(recorded_demo):
 
 
 @pytest.mark.parametrize('case', CASES)
+@pytest.mark.node_processes
 def test_each_demo_bag_replays_to_its_live_verdict(recorded_demo, config_dir, case):
     # The proof by the recording: the bag's own /diagnostics say what the monitor said live;
     # analyze_bag, replaying the bag's messages through the monitor's core, says the same.
@@ -213,6 +216,7 @@ def test_demo_sh_exits_with_the_demos_status_and_its_one_line(tmp_path):
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.node_processes
 def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tmp_path, sig):
     env = dict(os.environ, MUSCULO_ROS_LOG_DIR=str(tmp_path))
     result = demo(str(config_dir / 'paper_sim_stable.yaml'), env=env)
@@ -228,6 +232,7 @@ def test_a_stop_mid_run_stops_the_nodes_and_exits_with_the_signal(config_dir, tm
     assert logs and all('Traceback' not in p.read_text() for p in logs)
 
 
+@pytest.mark.node_processes
 def test_with_view_each_case_has_its_live_view_and_the_demo_still_passes(config_dir, tmp_path):
     import socket
     with socket.socket() as probe:  # a port nobody holds, for the view's server

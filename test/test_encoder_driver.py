@@ -639,6 +639,7 @@ def test_an_integer_range_is_shown_in_integers(in_process, bus_channel):
      'can.options: python-can refuses the options port=99999999: Port config must be inside '
      '0-65535 range!'),
 ])
+@pytest.mark.node_processes
 def test_bus_settings_that_can_never_work_end_the_process_with_one_line(
         tmp_path, arguments, message):
     node = NodeProcess('encoder_driver', ros_arguments(**arguments), log_dir=tmp_path)

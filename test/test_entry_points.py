@@ -20,6 +20,11 @@ from conftest import executable, wait_until
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import pytest
 
+# The node executables as processes, nearly every test (the marker's check, in
+# conftest.py, sees NodeProcess only; the Popen of an executable here is marked
+# by this line).
+pytestmark = pytest.mark.node_processes
+
 NODES = ('sim_rig', 'commander', 'stability_monitor', 'encoder_driver', 'rig_view')
 # Wall seconds before a test calls a node hung: a guard only. A stop within the
 # node's grace (1.5 s) shows as exit 0 and no stack dump; a node still running

@@ -291,6 +291,7 @@ def test_a_cut_before_the_first_chunk_says_the_recording_was_cut_short(tmp_path)
                              'can be read')
 
 
+@pytest.mark.node_processes
 def test_a_bag_of_a_recorder_killed_mid_run_is_read_up_to_the_kill(observer, tmp_path,
                                                                    config_dir):
     recorder = NodeProcess('recorder', ros_arguments(output=str(tmp_path / 'bag'),

@@ -204,6 +204,7 @@ def _recorder(tmp_path, name='bag', **parameters):
                        log_dir=tmp_path)
 
 
+@pytest.mark.node_processes
 def test_an_existing_output_ends_the_recorder_with_one_line(tmp_path):
     (tmp_path / 'bag').mkdir()
     recorder = _recorder(tmp_path)
@@ -214,6 +215,7 @@ def test_an_existing_output_ends_the_recorder_with_one_line(tmp_path):
     assert list((tmp_path / 'bag').iterdir()) == []
 
 
+@pytest.mark.node_processes
 def test_two_recorders_started_at_once_on_one_output_one_records_one_is_refused(tmp_path):
     # Started together: whichever claims the directory first records; the
     # other is refused as for any taken name, whenever it comes.
@@ -233,6 +235,7 @@ def test_two_recorders_started_at_once_on_one_output_one_records_one_is_refused(
     read_bag(tmp_path / 'bag')  # the winner's bag, whole
 
 
+@pytest.mark.node_processes
 def test_a_closed_loop_recording_holds_every_message_a_subscriber_counted(observer, tmp_path,
                                                                           config_dir):
     # DDS loses what a publisher sends before it has discovered a subscriber,
@@ -284,6 +287,7 @@ def _message(raw, message_type):
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+@pytest.mark.node_processes
 def test_sigint_in_the_middle_of_a_run_leaves_a_complete_bag_within_the_grace(
         observer, tmp_path, config_dir, storage):
     recorder = _recorder(tmp_path, storage=storage, diagnostic_rate=10.0)
@@ -321,6 +325,7 @@ def test_sigint_in_the_middle_of_a_run_leaves_a_complete_bag_within_the_grace(
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.node_processes
 def test_a_stop_at_any_moment_leaves_no_bag_or_a_readable_one(tmp_path, sig):
     rng = random.Random(f'recorder{sig}')
     for index, delay in enumerate(sorted(rng.uniform(0.0, 2.5) for _ in range(3))):
@@ -345,6 +350,7 @@ def _limit_file_size():
     resource.setrlimit(resource.RLIMIT_FSIZE, (FILE_SIZE_LIMIT, resource.RLIM_INFINITY))
 
 
+@pytest.mark.node_processes
 def test_a_bag_that_cannot_be_written_ends_the_recorder_by_itself(observer, tmp_path,
                                                                   config_dir):
     with open(tmp_path / 'recorder.log', 'w') as log:

@@ -13,6 +13,7 @@ from musculo_ros.nodes.rig_view import (MARKERS_QOS, RIG_MARKERS, RigView, ROBOT
                                         ROBOT_DESCRIPTION_QOS)
 from musculo_ros.tools.closed_loop import NodeProcess, ros_arguments
 import numpy as np
+import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
@@ -201,6 +202,7 @@ def test_the_robot_description_is_latched_for_a_late_subscriber(in_process):
     assert received[0].data == rig_urdf(config_from_parameters({}))
 
 
+@pytest.mark.node_processes
 def test_a_geometry_against_eq_assum1_ends_the_node_with_one_line(tmp_path):
     # l1 = sqrt(r1^2 + s1^2): P13 could meet P12.
     node = NodeProcess('rig_view', ros_arguments(geometry__l1=math.hypot(0.035, 0.035)),
@@ -212,6 +214,7 @@ def test_a_geometry_against_eq_assum1_ends_the_node_with_one_line(tmp_path):
     assert len(output.splitlines()) == 1, output
 
 
+@pytest.mark.node_processes
 def test_with_foxglove_the_node_serves_the_view_and_still_stops_cleanly(tmp_path):
     node = NodeProcess('rig_view', ros_arguments(foxglove=True, foxglove_port=0,
                                                  foxglove_mcap=str(tmp_path / 'view.mcap')),
@@ -227,6 +230,7 @@ def test_with_foxglove_the_node_serves_the_view_and_still_stops_cleanly(tmp_path
     assert (tmp_path / 'view.mcap').stat().st_size > 0  # finished by the SDK's writer
 
 
+@pytest.mark.node_processes
 def test_the_installed_node_draws_and_turns_stale_on_its_own_executor(in_process, tmp_path):
     # The executable spins with rclpy's EventsExecutor (node_support.run), not the
     # harness's: its subscriptions and its steady timer must work there too.

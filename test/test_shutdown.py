@@ -160,6 +160,7 @@ def test_sigusr1_prints_the_stacks_of_a_stuck_node_which_then_stops_as_usual(stu
     assert node.exit_status() == shutdown.FORCED_EXIT
 
 
+@pytest.mark.node_processes
 def test_sigusr1_prints_every_threads_stack_of_a_working_node_and_it_goes_on(tmp_path):
     # An installed node at work: the dump goes into its output and it keeps running,
     # then stops cleanly.

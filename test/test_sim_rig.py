@@ -297,6 +297,7 @@ def test_a_tension_change_applies_at_the_simulated_time_it_arrived(in_process, p
 
 
 @pytest.mark.parametrize('case', ['paper_sim_stable', 'paper_rig_unstable'])
+@pytest.mark.node_processes
 def test_published_angle_over_dds_matches_the_reference(observer, paper_config, config_dir,
                                                         tmp_path, case):
     # What a subscriber in another process receives, against an independent
