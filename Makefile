@@ -30,16 +30,34 @@ $(BUILD_STAMP): $(STAMP) $(SOURCES)
 	    || { echo 'colcon did not see an ament_python package: is catkin-pkg installed?' >&2; exit 1; }
 	touch $@
 
-# One process by default. TEST_WORKERS=2 runs two pytest-xdist workers, each in a DDS
-# domain of its own (test/conftest.py); each test file runs whole on one worker (--dist
-# loadfile), so a module's fixture (a simulated run, the recorded demo, a Dask cluster)
-# still runs once. (loadgroup would be finer, but pytest-xdist 3.8 cannot name its groups
-# on pytest 9.2.) Not the default: beside a CPU hog two workers failed 2 of 1320 tests
-# (the hardware path's model deviation, a recording against a subscriber), which one
-# process passes under heavier load.
-TEST_WORKERS ?= 0
+# Two phases. First every test not marked node_processes (pytest.ini) on TEST_WORKERS
+# pytest-xdist workers, each in a DDS domain of its own (test/conftest.py); each test
+# file runs whole on one worker (--dist loadfile), so a module's fixture (a simulated
+# run, a Dask cluster) still runs once. (loadgroup would be finer, but pytest-xdist 3.8
+# cannot name its groups on pytest 9.2.) Then the tests that start the package's node
+# processes, in one process: beside a CPU hog, two workers failed 2 of 1320 tests, both
+# several node processes talking DDS (the hardware path's model deviation, a recording
+# against a subscriber), which one process passes under heavier load. Both phases always
+# run; make test fails if either does. TEST_WORKERS=0 runs everything in one process,
+# in one phase. TEST_ARGS go to pytest in each phase (e.g. TEST_ARGS=--durations=20).
+TEST_WORKERS ?= 2
+TEST_ARGS ?=
 test: build
-	$(IN_INSTALL) pytest -q -n $(TEST_WORKERS) --dist loadfile test
+ifeq ($(TEST_WORKERS),0)
+	$(IN_INSTALL) pytest -q $(TEST_ARGS) test
+else
+	@status=0; \
+	echo "make test: phase 1 of 2, tests not marked node_processes, $(TEST_WORKERS) workers"; \
+	start=$$SECONDS; \
+	$(IN_INSTALL) pytest -q -n $(TEST_WORKERS) --dist loadfile -m 'not node_processes' \
+	    $(TEST_ARGS) test || status=1; \
+	echo "make test: phase 1 took $$((SECONDS - start)) s"; \
+	echo "make test: phase 2 of 2, tests marked node_processes, one process"; \
+	start=$$SECONDS; \
+	$(IN_INSTALL) pytest -q -m node_processes $(TEST_ARGS) test || status=1; \
+	echo "make test: phase 2 took $$((SECONDS - start)) s"; \
+	exit $$status
+endif
 
 demo: build
 	$(IN_INSTALL) bash scripts/demo.sh $(if $(VIEW),--view)
