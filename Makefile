@@ -30,17 +30,19 @@ $(BUILD_STAMP): $(STAMP) $(SOURCES)
 	    || { echo 'colcon did not see an ament_python package: is catkin-pkg installed?' >&2; exit 1; }
 	touch $@
 
-# Two phases. First every test not marked node_processes (pytest.ini) on TEST_WORKERS
-# pytest-xdist workers, each in a DDS domain of its own (test/conftest.py); each test
-# file runs whole on one worker (--dist loadfile), so a module's fixture (a simulated
-# run, a Dask cluster) still runs once. (loadgroup would be finer, but pytest-xdist 3.8
-# cannot name its groups on pytest 9.2.) Then the tests that start the package's node
-# processes, in one process: beside a CPU hog, two workers failed 2 of 1320 tests, both
-# several node processes talking DDS (the hardware path's model deviation, a recording
-# against a subscriber), which one process passes under heavier load. Both phases always
-# run; make test fails if either does. TEST_WORKERS=0 runs everything in one process,
-# in one phase. TEST_ARGS go to pytest in each phase (e.g. TEST_ARGS=--durations=20).
-TEST_WORKERS ?= 2
+# One process by default. TEST_WORKERS=N runs two phases: first every test not marked
+# node_processes (pytest.ini) on N pytest-xdist workers, each in a DDS domain of its own
+# (test/conftest.py), each test file whole on one worker (--dist loadfile), so a module's
+# fixture (a simulated run, a Dask cluster) still runs once; then the tests that start
+# the package's node processes, in one process. (Beside a CPU hog, two workers for
+# everything failed 2 of 1320 tests, both several node processes talking DDS.) Both
+# phases always run; make test fails if either does. Not the default, because it saves
+# little: on 2 cores (AMD EPYC, quiet, clean clone of 0343ea9) the two phases took 578 s
+# against 595 s in one process, since the node-process tests alone take 350 to 405 s and
+# the rest already spread their work over both cores (numba's threads, Dask's workers).
+# `pytest -n 2 -m 'not node_processes' test` is the quick check: about 3 minutes.
+# TEST_ARGS go to pytest in each phase (e.g. TEST_ARGS=--durations=20).
+TEST_WORKERS ?= 0
 TEST_ARGS ?=
 test: build
 ifeq ($(TEST_WORKERS),0)
