@@ -405,8 +405,32 @@ class EchoProcess:
             return self.process.wait()
 
 
-def run_floor(setpoints=SETPOINT_COUNT):
-    """Time the setpoints against the bare echo; return the latency figures."""
+def percentile_with_grid_wait(latencies, period, quantile=0.99):
+    """
+    Return the ``quantile`` of ``latencies`` each plus a wait uniform on [0, ``period``].
+
+    What the floor's answers would take had each waited, as sim_rig's must, for
+    the next sample of a grid of that period, the setpoint arriving at any
+    phase of it: the quantile of the mixture, found by bisection.
+    """
+    values = np.asarray(latencies, dtype=float)
+
+    def exceeding(x):  # P(latency + wait > x)
+        return float(np.mean(np.clip(1.0 - (x - values) / period, 0.0, 1.0)))
+    low, high = float(values.min()), float(values.max()) + period
+    for _ in range(100):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if exceeding(middle) > 1.0 - quantile else (low, middle)
+    return high
+
+
+def run_floor(setpoints=SETPOINT_COUNT, period=None):
+    """
+    Time the setpoints against the bare echo; return the latency figures.
+
+    With ``period`` (s, sim_rig's sample period), also the p99 the echo's
+    answers would have had waiting for that grid.
+    """
     geometry = config_from_parameters({}).geometry
     echo = EchoProcess(geometry)
     recorder = None
@@ -436,6 +460,11 @@ def run_floor(setpoints=SETPOINT_COUNT):
     print("floor: a bare echo on rclpy's EventsExecutor answering each setpoint at once")
     print_latency(results, *figures)
     section = latency_section(results, *figures)
+    if period is not None and figures[0]:
+        on_grid = percentile_with_grid_wait(figures[0], period)
+        section['publish_to_callback_with_grid_wait_p99_ms'] = on_grid * 1e3
+        print(f'  the same, each answer waiting for a {period * 1e3:g} ms grid: p99 '
+              f'{on_grid * 1e3:.3f} ms')
     section.update({'cpu_echo_percent_of_core': 100 * cpu[0],
                     'cpu_bench_percent_of_core': 100 * cpu[1],
                     'cpu_others_percent_of_core': 100 * cpu[2],
@@ -548,7 +577,7 @@ def main(argv=None):
             return 1
     if args.floor:
         try:
-            section['floor'] = run_floor(args.setpoints)
+            section['floor'] = run_floor(args.setpoints, 1.0 / args.rate)
         except (RuntimeError, TimeoutError) as error:
             print(f'bench_sim_rig: error: {error}', file=sys.stderr)
             return 1

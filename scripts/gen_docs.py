@@ -232,10 +232,19 @@ def _sim_rig_goal(section, default):
              f'write p50 {number(one_way["p50_ms"])} ms after the publish): rclpy and DDS both '
              'ways on this machine, before any wait for the grid.')
     goal_ms = SIM_RIG_GOALS['latency_p99_ms']
+    on_grid = floor.get('publish_to_callback_with_grid_wait_p99_ms')
     if round_trip['p99_ms'] > goal_ms:
         text += (f' The floor alone is above the goal: the bare echo, which waits for nothing, '
                  f'already takes longer, so a p99 of {goal_ms:g} ms is out of reach of rclpy '
                  'on this machine.')
+    elif on_grid is not None:
+        text += (f' Had each of its answers waited for the {period_ms:g} ms grid, as '
+                 f"sim_rig's must (the setpoint arriving at any phase of it), its p99 would be "
+                 f'{number(on_grid)} ms')
+        text += (f': a p99 of {goal_ms:g} ms is out of reach of an answer on the grid here. '
+                 if on_grid > goal_ms else '. ')
+        text += (f"sim_rig's p99 is {number(answer['p99_ms'] - on_grid)} ms above that: the "
+                 'samples owed before the answer, and its own work.')
     else:
         text += (f' That leaves {number(goal_ms - round_trip["p99_ms"])} ms at p99 for the '
                  f'wait for the grid, which is up to {period_ms:g} ms.')

@@ -7,6 +7,7 @@ import re
 import subprocess
 
 from conftest import REPO
+import numpy as np
 import pytest
 
 _SPEC = importlib.util.spec_from_file_location('gen_docs', REPO / 'scripts' / 'gen_docs.py')
@@ -66,7 +67,7 @@ def test_a_changed_result_changes_the_performance_page(tmp_path):
     assert 'after 123 ms (p50;' in page
 
 
-def _sim_rig_section(path, p99_ms, rest, moving, floor_p99_ms=None):
+def _sim_rig_section(path, p99_ms, rest, moving, floor_p99_ms=None, on_grid_p99_ms=None):
     """Return the sim_rig section of the page made from the file with these figures."""
     figures = json.loads(gen_docs.RESULTS.read_text())
     section = figures['sim_rig']
@@ -79,6 +80,8 @@ def _sim_rig_section(path, p99_ms, rest, moving, floor_p99_ms=None):
         spread = {'p50_ms': 1.25, 'p99_ms': floor_p99_ms, 'max_ms': 4.0}
         section['floor'] = {'publish_to_callback': spread,
                             'publish_to_dds_write': dict(spread, p50_ms=0.75)}
+        if on_grid_p99_ms is not None:
+            section['floor']['publish_to_callback_with_grid_wait_p99_ms'] = on_grid_p99_ms
     path.write_text(json.dumps(figures))
     page = gen_docs.performance_page(path)
     return page.split(f"## {gen_docs.PERFORMANCE_TITLES['sim_rig']}\n")[1].split('\n## ')[0]
@@ -98,6 +101,27 @@ def test_the_sim_rig_goals_missed_say_so_and_a_floor_above_the_goal_says_it_is_o
     assert 'a p99 of at most 2 ms: 9.50 ms (goal missed)' in text
     assert 'at rest and while moving: 14.0 % and 17.0 % (goal missed)' in text
     assert 'a p99 of 2 ms is out of reach of rclpy on this machine' in text
+
+
+def test_the_sim_rig_floor_waiting_for_the_grid_above_the_goal_says_it_is_out_of_reach(
+        tmp_path):
+    text = _sim_rig_section(tmp_path / 'results.json', 4.25, 8.0, 7.0, floor_p99_ms=1.5,
+                            on_grid_p99_ms=2.375)
+    assert 'its p99 would be 2.38 ms: a p99 of 2 ms is out of reach of an answer on the grid' \
+        in text
+    assert "sim_rig's p99 is 1.88 ms above that" in text
+
+
+def test_the_floors_p99_with_the_grid_wait_is_the_quantile_of_latency_plus_a_uniform_wait():
+    import bench_sim_rig  # noqa: I100 - bench/, on the path gen_docs set
+    # No latency: the wait alone, uniform on [0, 1], has its p99 at 0.99.
+    assert abs(bench_sim_rig.percentile_with_grid_wait([0.0] * 10, 1.0) - 0.99) < 1e-9
+    # Against the sum drawn at random: latencies on [1, 1.5], waits on [0, 1].
+    rng = np.random.default_rng(19)
+    latencies = rng.uniform(1.0, 1.5, 500)
+    drawn = latencies + rng.uniform(0.0, 1.0, (400, 500))
+    assert abs(bench_sim_rig.percentile_with_grid_wait(latencies, 1.0)
+               - np.quantile(drawn, 0.99)) < 0.01
 
 
 def test_the_sim_rig_section_without_a_floor_still_gives_the_goal(tmp_path):
