@@ -329,8 +329,9 @@ def latency_section(results, callback, middleware, written, naive, unexplained):
     return section
 
 
-def print_latency(results, callback, middleware, written, naive, unexplained):
-    """Print the end-to-end latency figures."""
+def print_latency(results, callback, middleware, written, naive, unexplained,
+                  responder='sim_rig'):
+    """Print the end-to-end latency figures; ``responder``: the node that answered."""
     missed = sum(r['record'] is None for r in results)
     print(f'end-to-end latency, {len(results)} setpoints {SETPOINTS[0]} <-> {SETPOINTS[1]} '
           f'every {SETPOINT_SPACING * 1e3:.0f} to {(SETPOINT_SPACING + SETPOINT_PHASE) * 1e3:.0f} '
@@ -339,7 +340,7 @@ def print_latency(results, callback, middleware, written, naive, unexplained):
     print(f'  {"latency (ms)":<44}{"p50":>8}{"p99":>8}{"max":>8}')
     for name, values in (('publish -> callback of first reflecting', callback),
                          ('publish -> DDS receive of it (system clock)', middleware),
-                         ('publish -> its DDS write in sim_rig', written),
+                         (f'publish -> its DDS write in {responder}', written),
                          ('naive: effort != previous sample (theta moves)', naive)):
         p50, p99, top = spread(values, 1e3)
         print(f'  {name:<44}{p50:8.3f}{p99:8.3f}{top:8.3f}')
@@ -458,7 +459,7 @@ def run_floor(setpoints=SETPOINT_COUNT, period=None):
         rclpy.try_shutdown()
         status = echo.stop()
     print("floor: a bare echo on rclpy's EventsExecutor answering each setpoint at once")
-    print_latency(results, *figures)
+    print_latency(results, *figures, responder='the echo')
     section = latency_section(results, *figures)
     if period is not None and figures[0]:
         on_grid = percentile_with_grid_wait(figures[0], period)
